@@ -1,0 +1,84 @@
+"""Finds the MJCF models and loads a task's `mujoco.MjModel`.
+
+In a wheel the top-level `models/` folder is installed as `mjx_toolgym/models/`; in a source
+checkout it sits beside the package. Both layouts are looked up, the installed one first.
+"""
+
+from __future__ import annotations
+
+import copy
+import functools
+from pathlib import Path
+
+import numpy as np
+
+from mjx_toolgym.tasks import TaskConfig, tool_spec
+
+_PACKAGE_DIR = Path(__file__).resolve().parent
+
+
+def models_dir() -> Path:
+    """The folder holding the task MJCF files.
+
+    Raises:
+      FileNotFoundError: neither the installed nor the source-checkout folder exists.
+    """
+    for candidate in (_PACKAGE_DIR / "models", _PACKAGE_DIR.parent / "models"):
+        if (candidate / "common.xml").is_file():
+            return candidate
+    raise FileNotFoundError(
+        f"mjx_toolgym's MJCF models are missing: looked in {_PACKAGE_DIR / 'models'} and "
+        f"{_PACKAGE_DIR.parent / 'models'}; reinstall the package (pip install .)"
+    )
+
+
+def model_path(tool: str) -> Path:
+    """Path of `tool`'s MJCF file."""
+    return models_dir() / tool_spec(tool).model_file
+
+
+@functools.lru_cache(maxsize=None)
+def _load_xml(path: str):
+    import mujoco
+
+    try:
+        return mujoco.MjModel.from_xml_path(path)
+    except Exception as err:  # mujoco raises ValueError with the parser's message
+        raise ValueError(
+            f"model file {path} failed to load: {err}; restore it from the package "
+            "(pip install --force-reinstall mjx_toolgym) or fix the XML"
+        ) from err
+
+
+def load_model(tool: str, config: TaskConfig | None = None, path: str | Path | None = None):
+    """Loads `tool`'s model, with the solver options of `config` applied.
+
+    Args:
+      tool: one of `TOOLS`.
+      config: iterations / ls_iterations overrides; None keeps the MJCF's options.
+      path: another MJCF file to load instead of the packaged one.
+
+    Returns:
+      A fresh `mujoco.MjModel` (the caller may modify it).
+    """
+    source = _load_xml(str(Path(path) if path is not None else model_path(tool)))
+    model = copy.deepcopy(source)
+    if config is not None:
+        if config.iterations is not None:
+            model.opt.iterations = config.iterations
+        if config.ls_iterations is not None:
+            model.opt.ls_iterations = config.ls_iterations
+    return model
+
+
+def tooltip_offset(model) -> np.ndarray:
+    """The tooltip site's position in the end-effector body's frame, metres (3,)."""
+    import mujoco
+
+    tool = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "tool")
+    site = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "tooltip")
+    if tool < 0 or site < 0:
+        raise ValueError("model has no body 'tool' or site 'tooltip'; it is not a ToolGym task")
+    if np.any(model.body_quat[tool] != np.array([1.0, 0.0, 0.0, 0.0])):
+        raise ValueError("the tool body must not be rotated relative to the end-effector")
+    return np.asarray(model.body_pos[tool] + model.site_pos[site], dtype=np.float64)

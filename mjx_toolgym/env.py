@@ -1,0 +1,244 @@
+"""The ToolGym tasks in MJX: pure-functional envs with brax's `Env` API.
+
+`ToolEnv` holds only static things (the models, the tool's offset, the config); all that
+changes lives in `brax.envs.base.State`. One env is one episode stream: `step` counts the
+episode's steps and reports termination (engaged on the screw) apart from truncation (time
+limit, or a non-finite physics state); `AutoResetEnv` starts a new episode, with freshly drawn
+noise, wherever one ended, keeping the true final observation in `info["final_obs"]`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from brax.envs.base import Env, State, Wrapper
+from mujoco import mjx
+
+from mjx_toolgym import obs as obs_lib
+from mjx_toolgym.assets import load_model, tooltip_offset
+from mjx_toolgym.tasks import TaskConfig, make_task_config, tool_spec
+
+METRIC_NAMES = ("success", "pos_error", "yaw_error", "nonfinite")
+
+
+class ToolEnv(Env):
+    """One ToolGym task in MJX.
+
+    Attributes:
+      tool: the tool's name.
+      spec: the tool's `ToolSpec`.
+      config: the `TaskConfig`.
+      mj_model: the C MuJoCo model (for rendering and the classic twin).
+      mjx_model: the same model on the device.
+      obs_layout: slice of the observation for `ee_pose`, `tooltip_pose`, `screw_pose`.
+    """
+
+    def __init__(self, tool: str, config: TaskConfig, model_path: str | None = None):
+        self.tool = tool
+        self.spec = tool_spec(tool)
+        self.config = config
+        self.mj_model = load_model(tool, config, model_path)
+        self.mjx_model = mjx.put_model(self.mj_model)
+        self.tooltip_offset = tooltip_offset(self.mj_model)
+        self.obs_layout = dict(obs_lib.OBS_LAYOUT)
+
+    @property
+    def observation_size(self) -> int:
+        return obs_lib.OBSERVATION_SIZE
+
+    @property
+    def action_size(self) -> int:
+        return obs_lib.ACTION_SIZE
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    def sample_episode(self, key: jax.Array) -> dict[str, jax.Array]:
+        """Draws one episode's screw pose, start pose and noise from `key`."""
+        u = jax.random.uniform(key, (obs_lib.NUM_EPISODE_UNIFORMS,))
+        return obs_lib.episode_from_uniforms(
+            jnp, u, self.spec, self.config, jnp.asarray(self.tooltip_offset, jnp.float32)
+        )
+
+    def reset(self, rng: jax.Array) -> State:
+        """Starts an episode; `rng` fixes its screw pose, start pose and noise."""
+        episode_key, next_key = jax.random.split(rng)
+        return self.reset_to(self.sample_episode(episode_key), next_key)
+
+    def reset_to(
+        self, episode: dict[str, jax.Array], key: jax.Array, forward: bool = True
+    ) -> State:
+        """Starts the episode `episode` (as from `sample_episode`).
+
+        Args:
+          episode: `screw_pos`, `screw_yaw`, `qpos`, `noise`, as `sample_episode` returns.
+          key: seeds the episodes that follow (auto-reset).
+          forward: run MuJoCo's forward pass so that `pipeline_state` holds positions; the
+            observation does not need it.
+        """
+        data = mjx.make_data(self.mjx_model)
+        qpos = jnp.asarray(episode["qpos"], jnp.float32)
+        data = data.replace(
+            qpos=qpos,
+            ctrl=qpos,
+            mocap_pos=jnp.asarray(episode["screw_pos"], jnp.float32)[None],
+            mocap_quat=obs_lib.screw_quat(jnp, jnp.asarray(episode["screw_yaw"], jnp.float32))[
+                None
+            ],
+        )
+        if forward:
+            data = mjx.forward(self.mjx_model, data)
+        info = {
+            "key": key,
+            "noise": jnp.asarray(episode["noise"], jnp.float32),
+            "screw_pos": jnp.asarray(episode["screw_pos"], jnp.float32),
+            "screw_yaw": jnp.asarray(episode["screw_yaw"], jnp.float32),
+            "episode_step": jnp.zeros((), jnp.int32),
+            "truncated": jnp.zeros(()),
+            "terminated": jnp.zeros(()),
+        }
+        observation, reward, metrics = self._measure(data, info)
+        return State(data, observation, reward, jnp.zeros(()), metrics, info)
+
+    def _measure(self, data: mjx.Data, info: dict[str, Any]):
+        offset = jnp.asarray(self.tooltip_offset, jnp.float32)
+        observation = obs_lib.build_observation(
+            jnp,
+            data.qpos,
+            offset,
+            info["noise"],
+            info["screw_pos"],
+            info["screw_yaw"],
+            self.config.anchor,
+        )
+        pos_err, yaw_err = obs_lib.task_errors(
+            jnp, data.qpos, offset, info["screw_pos"], info["screw_yaw"], self.spec
+        )
+        metrics = {
+            "success": obs_lib.is_success(jnp, pos_err, yaw_err, self.spec).astype(jnp.float32),
+            "pos_error": pos_err,
+            "yaw_error": yaw_err,
+            "nonfinite": jnp.zeros(()),
+        }
+        return observation, obs_lib.reward(jnp, pos_err, yaw_err), metrics
+
+    def _physics(self, data: mjx.Data, ctrl: jax.Array) -> mjx.Data:
+        data = data.replace(ctrl=ctrl)
+        return jax.lax.fori_loop(
+            0, self.config.substeps, lambda _, d: mjx.step(self.mjx_model, d), data
+        )
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """Advances one control step (`config.substeps` physics steps)."""
+        before = state.pipeline_state
+        ctrl = obs_lib.next_ctrl(jnp, before.qpos, action, self.config)
+        after = self._physics(before, ctrl)
+        finite = (
+            jnp.all(jnp.isfinite(after.qpos))
+            & jnp.all(jnp.isfinite(after.qvel))
+            & jnp.all(jnp.isfinite(ctrl))
+        )
+        # A diverged state is replaced by the last finite one, so nothing non-finite reaches
+        # an observation or a reward; the episode is then cut (truncation, not termination:
+        # its value is not zero).
+        data = jax.tree_util.tree_map(lambda a, b: jnp.where(finite, a, b), after, before)
+        observation, reward, metrics = self._measure(data, state.info)
+        metrics["nonfinite"] = 1.0 - finite.astype(jnp.float32)
+        episode_step = state.info["episode_step"] + 1
+        terminated = (metrics["success"] > 0) & self.config.success_terminates & finite
+        truncated = ((episode_step >= self.config.episode_length) | ~finite) & ~terminated
+        info = {
+            **state.info,
+            "episode_step": episode_step,
+            "truncated": truncated.astype(jnp.float32),
+            "terminated": terminated.astype(jnp.float32),
+        }
+        done = (terminated | truncated).astype(jnp.float32)
+        return state.replace(
+            pipeline_state=data,
+            obs=observation,
+            reward=reward,
+            done=done,
+            metrics=metrics,
+            info=info,
+        )
+
+
+class AutoResetEnv(Wrapper):
+    """Starts a new episode wherever one ended, drawing new noise from the env's own key.
+
+    Unlike brax's `AutoResetWrapper`, which restores a cached first state, every reset here is
+    a real `reset`: screw pose, start pose and tooltip noise are resampled. The transition's
+    reward, done flags and metrics are kept; `info["final_obs"]` holds the observation the
+    episode ended in (for bootstrapping through truncation) while `obs` is already the new
+    episode's first.
+    """
+
+    def reset(self, rng: jax.Array) -> State:
+        state = self.env.reset(rng)
+        return state.replace(info={**state.info, "final_obs": state.obs})
+
+    def step(self, state: State, action: jax.Array) -> State:
+        stepped = self.env.step(state, action)
+        episode_key, next_key = jax.random.split(stepped.info["key"])
+        # No forward pass: the observation is computed from qpos, and the next mjx.step
+        # recomputes everything else, so a reset costs no physics.
+        fresh = self.env.reset_to(self.env.sample_episode(episode_key), next_key, forward=False)
+        done = stepped.done > 0
+
+        def pick(new, old):
+            return jnp.where(done, new, old)
+
+        info = {
+            **stepped.info,
+            "key": jnp.where(done, next_key, stepped.info["key"]),
+            "noise": pick(fresh.info["noise"], stepped.info["noise"]),
+            "screw_pos": pick(fresh.info["screw_pos"], stepped.info["screw_pos"]),
+            "screw_yaw": pick(fresh.info["screw_yaw"], stepped.info["screw_yaw"]),
+            "episode_step": pick(fresh.info["episode_step"], stepped.info["episode_step"]),
+            "final_obs": stepped.obs,
+        }
+        data = jax.tree_util.tree_map(pick, fresh.pipeline_state, stepped.pipeline_state)
+        return stepped.replace(pipeline_state=data, obs=pick(fresh.obs, stepped.obs), info=info)
+
+
+def make_env(
+    tool: str, *, auto_reset: bool = True, model_path: str | None = None, **overrides: Any
+) -> ToolEnv | AutoResetEnv:
+    """Builds the MJX env of one ToolGym task.
+
+    Args:
+      tool: one of `mjx_toolgym.TOOLS`.
+      auto_reset: wrap in `AutoResetEnv` (the default, what training uses); False gives the
+        bare `ToolEnv`, whose episodes end with `done` and stay ended.
+      model_path: an MJCF file to use instead of the packaged one.
+      **overrides: fields of `TaskConfig` (e.g. `anchor=False`, `episode_length=100`).
+
+    Returns:
+      An env with brax's API: `reset(key)`, `step(state, action)`, `observation_size`,
+      `action_size`; plus `obs_layout`, `mj_model`, `mjx_model`, `spec`, `config`.
+
+    Raises:
+      ValueError: an unknown tool or option, or an out-of-range value.
+    """
+    spec = tool_spec(tool)
+    env = ToolEnv(spec.name, make_task_config(**overrides), model_path)
+    return AutoResetEnv(env) if auto_reset else env
+
+
+def random_rollout(env: Env, key: jax.Array, num_envs: int, num_steps: int):
+    """Runs `num_steps` of uniform random actions in `num_envs` envs; returns the states."""
+    reset_key, action_key = jax.random.split(key)
+    state = jax.vmap(env.reset)(jax.random.split(reset_key, num_envs))
+
+    def body(state, key):
+        action = jax.random.uniform(key, (num_envs, env.action_size), minval=-1.0, maxval=1.0)
+        state = jax.vmap(env.step)(state, action)
+        return state, state
+
+    return jax.lax.scan(body, state, jax.random.split(action_key, num_steps))
+
+

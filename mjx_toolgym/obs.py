@@ -1,0 +1,159 @@
+"""Observation, noise, reward and success, written once over an array namespace.
+
+Every function takes `xp` (`numpy` or `jax.numpy`) as its first argument, so the MJX env and
+the classic MuJoCo env call the same code and cannot drift. Poses are (x, y, z, yaw) in the
+world frame; the observation encodes each as (x, y, z, cos yaw, sin yaw).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from mjx_toolgym.tasks import CTRL_HIGH, CTRL_LOW, TaskConfig, ToolSpec
+
+POSE_SIZE = 5
+OBS_LAYOUT = {
+    "ee_pose": slice(0, 5),
+    "tooltip_pose": slice(5, 10),
+    "screw_pose": slice(10, 15),
+}
+"""Slice of the observation that holds each part."""
+OBSERVATION_SIZE = 15
+ACTION_SIZE = 4
+NUM_EPISODE_UNIFORMS = 11
+"""Uniform draws that fix one episode: screw pose (4), start pose (4), noise (3)."""
+
+
+def wrap_angle(xp: Any, angle: Any, period: float = 2 * math.pi) -> Any:
+    """Wraps `angle` into [-period/2, period/2)."""
+    return xp.mod(angle + period / 2, period) - period / 2
+
+
+def yaw_error(xp: Any, yaw: Any, target_yaw: Any, period: float) -> Any:
+    """Absolute yaw error modulo the head's symmetry period, in [0, period/2]."""
+    return xp.abs(wrap_angle(xp, yaw - target_yaw, period))
+
+
+def rotate_z(xp: Any, yaw: Any, vec: Any) -> Any:
+    """Rotates the 3-vectors `vec` (..., 3) about z by `yaw` (...)."""
+    c, s = xp.cos(yaw), xp.sin(yaw)
+    x, y, z = vec[..., 0], vec[..., 1], vec[..., 2]
+    return xp.stack([c * x - s * y, s * x + c * y, z], axis=-1)
+
+
+def tooltip_pose(xp: Any, qpos: Any, tooltip_offset: Any) -> tuple[Any, Any]:
+    """True tooltip (position, yaw) from the end-effector joints and the tool's offset.
+
+    The end-effector body sits at the origin with slides x, y, z and a yaw hinge, so its pose
+    is qpos[0:4]; the tool is rigid, its tooltip `tooltip_offset` away in the ee frame.
+    """
+    ee_pos, ee_yaw = qpos[..., 0:3], qpos[..., 3]
+    return ee_pos + rotate_z(xp, ee_yaw, tooltip_offset), ee_yaw
+
+
+def pose_vector(xp: Any, pos: Any, yaw: Any) -> Any:
+    """Encodes a pose as (x, y, z, cos yaw, sin yaw)."""
+    return xp.concatenate([pos, xp.stack([xp.cos(yaw), xp.sin(yaw)], axis=-1)], axis=-1)
+
+
+def noisy_tooltip(xp: Any, tip_pos: Any, tip_yaw: Any, noise: Any) -> tuple[Any, Any]:
+    """The observed tooltip: the fake centre (noise[0:2] in the tool frame), yaw + noise[2]."""
+    offset = xp.concatenate([noise[..., 0:2], xp.zeros_like(noise[..., :1])], axis=-1)
+    return tip_pos + rotate_z(xp, tip_yaw, offset), tip_yaw + noise[..., 2]
+
+
+def build_observation(
+    xp: Any,
+    qpos: Any,
+    tooltip_offset: Any,
+    noise: Any,
+    screw_pos: Any,
+    screw_yaw: Any,
+    anchor: bool,
+) -> Any:
+    """The policy's observation: [ee pose (anchor), noisy tooltip pose, screw pose]."""
+    ee_pose = pose_vector(xp, qpos[..., 0:3], qpos[..., 3])
+    if not anchor:
+        ee_pose = xp.zeros_like(ee_pose)
+    tip_pos, tip_yaw = tooltip_pose(xp, qpos, tooltip_offset)
+    obs_pos, obs_yaw = noisy_tooltip(xp, tip_pos, tip_yaw, noise)
+    return xp.concatenate(
+        [ee_pose, pose_vector(xp, obs_pos, obs_yaw), pose_vector(xp, screw_pos, screw_yaw)],
+        axis=-1,
+    )
+
+
+def task_errors(
+    xp: Any, qpos: Any, tooltip_offset: Any, screw_pos: Any, screw_yaw: Any, spec: ToolSpec
+) -> tuple[Any, Any]:
+    """(position error in metres, yaw error in radians) of the true tooltip."""
+    tip_pos, tip_yaw = tooltip_pose(xp, qpos, tooltip_offset)
+    pos_err = xp.sqrt(xp.sum((tip_pos - screw_pos) ** 2, axis=-1))
+    return pos_err, yaw_error(xp, tip_yaw, screw_yaw, spec.symmetry_period)
+
+
+def reward(xp: Any, pos_err: Any, yaw_err: Any) -> Any:
+    """The paper's dense reward, -5 |n_r - n_s| - 4 |o_r - o_s|, on the true tooltip."""
+    return -5.0 * pos_err - 4.0 * yaw_err
+
+
+def is_success(xp: Any, pos_err: Any, yaw_err: Any, spec: ToolSpec) -> Any:
+    """True where the true tooltip is engaged on the screw within the tool's tolerances."""
+    return (pos_err <= spec.success_pos_tol) & (yaw_err <= spec.success_yaw_tol)
+
+
+def _lerp(low: float, high: float, u: Any) -> Any:
+    return low + (high - low) * u
+
+
+def episode_from_uniforms(
+    xp: Any, u: Any, spec: ToolSpec, config: TaskConfig, tooltip_offset: Any
+) -> dict[str, Any]:
+    """Maps `NUM_EPISODE_UNIFORMS` uniform draws in [0, 1) to one episode's parameters.
+
+    Returns a dict with `screw_pos` (3,), `screw_yaw` (), `qpos` (4,) (the end-effector's
+    start) and `noise` (3,) = (eta_x, eta_y, eta_theta) of the observed tooltip.
+    """
+    r = config.screw_xy_range
+    screw_pos = xp.stack(
+        [_lerp(-r, r, u[0]), _lerp(-r, r, u[1]), _lerp(*config.screw_z_range, u[2])]
+    )
+    yaw_half = 0.5 * config.screw_yaw_periods * spec.symmetry_period
+    screw_yaw = _lerp(-yaw_half, yaw_half, u[3])
+    s = config.start_xy_range
+    start_tip = xp.stack(
+        [_lerp(-s, s, u[4]), _lerp(-s, s, u[5]), _lerp(*config.start_z_range, u[6])]
+    )
+    start_yaw = _lerp(-config.start_yaw_range, config.start_yaw_range, u[7])
+    ee_pos = start_tip - rotate_z(xp, start_yaw, tooltip_offset)
+    qpos = xp.concatenate([ee_pos, xp.stack([start_yaw])])
+    x_min, y_min, x_max, y_max = spec.noise_box
+    k = config.noise_scale
+    noise = xp.stack(
+        [
+            k * _lerp(x_min, x_max, u[8]),
+            k * _lerp(y_min, y_max, u[9]),
+            k * _lerp(-spec.yaw_noise, spec.yaw_noise, u[10]),
+        ]
+    )
+    return {"screw_pos": screw_pos, "screw_yaw": screw_yaw, "qpos": qpos, "noise": noise}
+
+
+def screw_quat(xp: Any, yaw: Any) -> Any:
+    """Unit quaternion (w, x, y, z) of a rotation by `yaw` about z."""
+    zero = xp.zeros_like(yaw)
+    return xp.stack([xp.cos(yaw / 2), zero, zero, xp.sin(yaw / 2)], axis=-1)
+
+
+def next_ctrl(xp: Any, qpos: Any, action: Any, config: TaskConfig) -> Any:
+    """The servos' targets for `action`: the current pose plus the bounded, scaled increment.
+
+    The increment is taken from the measured pose, not the last target, so a blocked tool
+    does not wind up: the push on it stays at most kp times one action step.
+    """
+    scale = xp.asarray(
+        [config.action_scale_pos] * 3 + [config.action_scale_yaw], dtype=qpos.dtype
+    )
+    target = qpos[..., 0:4] + scale * xp.clip(action, -1.0, 1.0)
+    return xp.clip(target, xp.asarray(CTRL_LOW, qpos.dtype), xp.asarray(CTRL_HIGH, qpos.dtype))
