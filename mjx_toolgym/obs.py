@@ -38,7 +38,8 @@ def yaw_error(xp: Any, yaw: Any, target_yaw: Any, period: float) -> Any:
 def rotate_z(xp: Any, yaw: Any, vec: Any) -> Any:
     """Rotates the 3-vectors `vec` (..., 3) about z by `yaw` (...)."""
     c, s = xp.cos(yaw), xp.sin(yaw)
-    x, y, z = vec[..., 0], vec[..., 1], vec[..., 2]
+    x, y = vec[..., 0], vec[..., 1]
+    z = xp.zeros_like(c * x) + vec[..., 2]  # broadcast when only one side is batched
     return xp.stack([c * x - s * y, s * x + c * y, z], axis=-1)
 
 

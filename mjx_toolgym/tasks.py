@@ -64,7 +64,7 @@ TOOL_SPECS: Mapping[str, ToolSpec] = {
         success_pos_tol=0.003,
         success_yaw_tol=math.radians(5.0),
         pre_pose_distance=0.03,
-        max_penetration=0.0005,
+        max_penetration=0.001,
     ),
     "pipe_wrench": ToolSpec(
         name="pipe_wrench",
@@ -72,12 +72,12 @@ TOOL_SPECS: Mapping[str, ToolSpec] = {
         screw="hex",
         symmetry_period=HEX_PERIOD,
         approach="side",
-        noise_box=(-0.0092, -0.010, 0.0208, 0.010),
+        noise_box=(-0.0092, -0.00875, 0.0208, 0.01125),
         yaw_noise=YAW_NOISE,
         success_pos_tol=0.004,
-        success_yaw_tol=math.radians(15.0),
+        success_yaw_tol=math.radians(10.0),
         pre_pose_distance=0.04,
-        max_penetration=0.0005,
+        max_penetration=0.001,
     ),
     "ratchet_wrench": ToolSpec(
         name="ratchet_wrench",
@@ -90,7 +90,7 @@ TOOL_SPECS: Mapping[str, ToolSpec] = {
         success_pos_tol=0.002,
         success_yaw_tol=math.radians(5.0),
         pre_pose_distance=0.02,
-        max_penetration=0.0005,
+        max_penetration=0.001,
     ),
     "screwdriver": ToolSpec(
         name="screwdriver",
@@ -103,7 +103,7 @@ TOOL_SPECS: Mapping[str, ToolSpec] = {
         success_pos_tol=0.0015,
         success_yaw_tol=math.radians(8.0),
         pre_pose_distance=0.015,
-        max_penetration=0.0005,
+        max_penetration=0.001,
     ),
 }
 

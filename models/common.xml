@@ -19,7 +19,7 @@
   <default>
     <!-- Stiff, well-damped contacts: solimp near 1 keeps steady-state penetration under
          the actuators' 25 N limit below 0.1 mm (measured, docs/TASKS.md). -->
-    <geom solref="0.01 1" solimp="0.95 0.99 0.001" friction="0.3 0.005 0.0001" margin="0"
+    <geom solref="0.008 1" solimp="0.99 0.999 0.001" friction="0.3 0.005 0.0001" margin="0"
           gap="0"/>
     <!-- Only tool-vs-screw pairs collide: tool geoms have contype 1, screw geoms
          conaffinity 1, everything else neither. -->

@@ -1,0 +1,155 @@
+"""The ToolGym tasks in classic (C) MuJoCo, float64: the reference physics, as Gymnasium envs.
+
+Same MJCF, same options, and the same observation, reward, noise and success code
+(`mjx_toolgym.obs`) as the MJX env; only the stepping is C MuJoCo's.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+from mjx_toolgym import obs as obs_lib
+from mjx_toolgym.assets import load_model, tooltip_offset
+from mjx_toolgym.tasks import TaskConfig, make_task_config, tool_spec
+
+
+class ClassicToolEnv(gym.Env):
+    """One ToolGym task in C MuJoCo with Gymnasium's API.
+
+    Like Gymnasium's MuJoCo envs it exposes `model` and `data`; `info["success"]`,
+    `info["pos_error"]` and `info["yaw_error"]` come with every reset and step. Seed it with
+    `reset(seed=...)`; `reset(options={"episode": ep})` starts a given episode (a dict as
+    `ToolEnv.sample_episode` returns), which is how MJX and C rollouts are compared.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
+
+    def __init__(
+        self,
+        tool: str,
+        config: TaskConfig,
+        model_path: str | None = None,
+        render_mode: str | None = None,
+    ):
+        self.tool = tool
+        self.spec = tool_spec(tool)
+        self.config = config
+        self.model = load_model(tool, config, model_path)
+        self.data = mujoco.MjData(self.model)
+        self.tooltip_offset = tooltip_offset(self.model)
+        self.obs_layout = dict(obs_lib.OBS_LAYOUT)
+        self.render_mode = render_mode
+        self._renderer = None
+        self.observation_space = gym.spaces.Box(
+            -np.inf, np.inf, (obs_lib.OBSERVATION_SIZE,), np.float64
+        )
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (obs_lib.ACTION_SIZE,), np.float32)
+        self._episode: dict[str, np.ndarray] | None = None
+        self._episode_step = 0
+
+    def sample_episode(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
+        """Draws one episode's screw pose, start pose and noise from `rng`."""
+        u = rng.random(obs_lib.NUM_EPISODE_UNIFORMS)
+        return obs_lib.episode_from_uniforms(np, u, self.spec, self.config, self.tooltip_offset)
+
+    def _observe(self) -> tuple[np.ndarray, float, dict[str, Any]]:
+        ep = self._episode
+        qpos = self.data.qpos.copy()
+        observation = obs_lib.build_observation(
+            np,
+            qpos,
+            self.tooltip_offset,
+            ep["noise"],
+            ep["screw_pos"],
+            ep["screw_yaw"],
+            self.config.anchor,
+        )
+        pos_err, yaw_err = obs_lib.task_errors(
+            np, qpos, self.tooltip_offset, ep["screw_pos"], ep["screw_yaw"], self.spec
+        )
+        info = {
+            "success": bool(obs_lib.is_success(np, pos_err, yaw_err, self.spec)),
+            "pos_error": float(pos_err),
+            "yaw_error": float(yaw_err),
+            "nonfinite": False,
+        }
+        return observation, float(obs_lib.reward(np, pos_err, yaw_err)), info
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """Starts an episode: from `options["episode"]` if given, else drawn from the seed."""
+        super().reset(seed=seed)
+        if options and "episode" in options:
+            episode = {k: np.asarray(v, np.float64) for k, v in options["episode"].items()}
+        else:
+            episode = self.sample_episode(self.np_random)
+        self._episode = episode
+        self._episode_step = 0
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[:] = episode["qpos"]
+        self.data.ctrl[:] = episode["qpos"]
+        self.data.mocap_pos[0] = episode["screw_pos"]
+        self.data.mocap_quat[0] = obs_lib.screw_quat(np, episode["screw_yaw"])
+        mujoco.mj_forward(self.model, self.data)
+        observation, _, info = self._observe()
+        return observation, info
+
+    def step(self, action: np.ndarray):
+        """Advances one control step; returns (obs, reward, terminated, truncated, info)."""
+        if self._episode is None:
+            raise RuntimeError("call reset() before step()")
+        qpos_before = self.data.qpos.copy()
+        qvel_before = self.data.qvel.copy()
+        ctrl = obs_lib.next_ctrl(np, qpos_before, np.asarray(action, np.float64), self.config)
+        self.data.ctrl[:] = ctrl
+        for _ in range(self.config.substeps):
+            mujoco.mj_step(self.model, self.data)
+        finite = bool(
+            np.all(np.isfinite(self.data.qpos))
+            and np.all(np.isfinite(self.data.qvel))
+            and np.all(np.isfinite(ctrl))
+        )
+        if not finite:
+            self.data.qpos[:] = qpos_before
+            self.data.qvel[:] = qvel_before
+            mujoco.mj_forward(self.model, self.data)
+        self._episode_step += 1
+        observation, reward, info = self._observe()
+        info["nonfinite"] = not finite
+        terminated = info["success"] and self.config.success_terminates and finite
+        truncated = (self._episode_step >= self.config.episode_length or not finite) and (
+            not terminated
+        )
+        return observation, reward, terminated, truncated, info
+
+    @property
+    def episode(self) -> dict[str, np.ndarray] | None:
+        """The running episode's parameters (screw pose, start pose, noise)."""
+        return self._episode
+
+    def render(self, camera: str = "overview", width: int = 480, height: int = 360):
+        """An RGB frame (height, width, 3) of the current state, rendered offscreen."""
+        if self._renderer is None or self._renderer.width != width:
+            self._renderer = mujoco.Renderer(self.model, height=height, width=width)
+        self._renderer.update_scene(self.data, camera=camera)
+        return self._renderer.render()
+
+    def close(self):
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+def make_classic_env(
+    tool: str, *, model_path: str | None = None, render_mode: str | None = None, **overrides
+) -> ClassicToolEnv:
+    """Builds the classic MuJoCo (float64) twin of `make_env(tool, **overrides)`.
+
+    Raises:
+      ValueError: an unknown tool or option, or an out-of-range value.
+    """
+    spec = tool_spec(tool)
+    return ClassicToolEnv(spec.name, make_task_config(**overrides), model_path, render_mode)

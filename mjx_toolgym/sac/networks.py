@@ -1,0 +1,241 @@
+"""SAC's networks: a tanh-Gaussian actor, twin Q critics and an observation normaliser.
+
+The modules hold no state; parameters are plain pytrees passed alongside them, so every
+function here is pure and can be jitted by the caller.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+LOG_STD_MIN = -5.0
+LOG_STD_MAX = 2.0
+
+Params = Any
+
+
+class MLP(nn.Module):
+    """A ReLU multilayer perceptron with a linear output layer.
+
+    Attributes:
+      hidden: widths of the hidden layers.
+      out: width of the output.
+    """
+
+    hidden: Sequence[int]
+    out: int
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for width in self.hidden:
+            x = nn.relu(nn.Dense(width)(x))
+        return nn.Dense(self.out)(x)
+
+
+class Actor(nn.Module):
+    """The policy head: the mean and log-std of a Gaussian that `tanh` squashes into [-1, 1].
+
+    Attributes:
+      action_size: dimension of the action.
+      hidden: widths of the hidden layers.
+    """
+
+    action_size: int
+    hidden: Sequence[int] = (256, 256)
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Returns `(mean, log_std)`, each of shape `(..., action_size)`."""
+        mean, raw = jnp.split(MLP(self.hidden, 2 * self.action_size)(obs), 2, axis=-1)
+        # A tanh rescale rather than a clip keeps a gradient at the bounds.
+        log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (jnp.tanh(raw) + 1.0)
+        return mean, log_std
+
+
+class Critic(nn.Module):
+    """`n_critics` independent Q networks, stored as one param tree with a leading axis.
+
+    Attributes:
+      hidden: widths of each Q network's hidden layers.
+      n_critics: how many Q networks (2 for clipped double-Q).
+    """
+
+    hidden: Sequence[int] = (256, 256)
+    n_critics: int = 2
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
+        """Returns the Q values, of shape `(..., n_critics)`."""
+        ensemble = nn.vmap(
+            MLP,
+            variable_axes={"params": 0},
+            split_rngs={"params": True},
+            in_axes=None,
+            out_axes=-1,
+            axis_size=self.n_critics,
+        )
+        q = ensemble(self.hidden, 1)(jnp.concatenate([obs, action], axis=-1))
+        return jnp.squeeze(q, axis=-2)
+
+
+@struct.dataclass
+class SACNetworks:
+    """The two modules of SAC; static, so it may be closed over or passed through `jit`.
+
+    Attributes:
+      actor: the policy.
+      critic: the twin Q networks.
+    """
+
+    actor: Actor = struct.field(pytree_node=False)
+    critic: Critic = struct.field(pytree_node=False)
+
+
+def make_networks(
+    obs_size: int, action_size: int, hidden: Sequence[int] = (256, 256)
+) -> SACNetworks:
+    """Builds the actor and critic modules.
+
+    Args:
+      obs_size: dimension of the observation (kept for symmetry with `init_params`; the
+        modules infer it from their input).
+      action_size: dimension of the action.
+      hidden: widths of the hidden layers of both networks.
+
+    Returns:
+      The `SACNetworks`.
+    """
+    del obs_size
+    hidden = tuple(hidden)
+    return SACNetworks(actor=Actor(action_size, hidden), critic=Critic(hidden))
+
+
+def init_params(
+    networks: SACNetworks, key: jax.Array, obs_size: int, action_size: int
+) -> tuple[Params, Params]:
+    """Initialises the actor's and the critic's parameters.
+
+    Args:
+      networks: from `make_networks`.
+      key: PRNG key.
+      obs_size: dimension of the observation.
+      action_size: dimension of the action.
+
+    Returns:
+      `(actor_params, critic_params)`: the variable dicts (`{"params": ...}`) that the
+      modules' `apply` takes. Every critic leaf has a leading axis of `n_critics`.
+    """
+    actor_key, critic_key = jax.random.split(key)
+    obs = jnp.zeros((1, obs_size), jnp.float32)
+    action = jnp.zeros((1, action_size), jnp.float32)
+    return networks.actor.init(actor_key, obs), networks.critic.init(critic_key, obs, action)
+
+
+def tanh_gaussian_log_prob(mean: jax.Array, log_std: jax.Array, u: jax.Array) -> jax.Array:
+    """Log-density of `tanh(u)` where `u ~ N(mean, exp(log_std))`, summed over the last axis.
+
+    Args:
+      mean: the Gaussian's mean, `(..., action_size)`.
+      log_std: the Gaussian's log standard deviation, same shape.
+      u: the pre-squash sample, same shape.
+
+    Returns:
+      The log-probability of the action `tanh(u)`, shape `(...)`.
+    """
+    z = (u - mean) * jnp.exp(-log_std)
+    gaussian = -0.5 * jnp.square(z) - log_std - 0.5 * math.log(2.0 * math.pi)
+    # log(1 - tanh(u)^2) in a form that stays finite where tanh(u) rounds to +-1.
+    log_det = 2.0 * (math.log(2.0) - u - jax.nn.softplus(-2.0 * u))
+    return jnp.sum(gaussian - log_det, axis=-1)
+
+
+def sample_action(
+    actor_params: Params, actor: Actor, obs: jax.Array, key: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """Draws an action from the tanh-Gaussian policy (reparameterised, so differentiable).
+
+    Args:
+      actor_params: the actor's variables.
+      actor: the actor module.
+      obs: observations, `(..., obs_size)`.
+      key: PRNG key.
+
+    Returns:
+      `(action, log_prob)`: the action in [-1, 1], `(..., action_size)`, and its
+      log-probability, `(...)`.
+    """
+    mean, log_std = actor.apply(actor_params, obs)
+    u = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape, mean.dtype)
+    return jnp.tanh(u), tanh_gaussian_log_prob(mean, log_std, u)
+
+
+def deterministic_action(actor_params: Params, actor: Actor, obs: jax.Array) -> jax.Array:
+    """The policy's mode-like action `tanh(mean)`, used for evaluation.
+
+    Args:
+      actor_params: the actor's variables.
+      actor: the actor module.
+      obs: observations, `(..., obs_size)`.
+
+    Returns:
+      The action in [-1, 1], `(..., action_size)`.
+    """
+    mean, _ = actor.apply(actor_params, obs)
+    return jnp.tanh(mean)
+
+
+@struct.dataclass
+class NormalizerState:
+    """Running statistics of the observations.
+
+    Attributes:
+      mean: per-feature mean, `(size,)`.
+      var: per-feature population variance, `(size,)`.
+      count: how many observations the statistics cover (float32 scalar).
+    """
+
+    mean: jax.Array
+    var: jax.Array
+    count: jax.Array
+
+
+def init_normalizer(size: int) -> NormalizerState:
+    """Statistics of no data; `normalize` is then the identity (mean 0, variance 1)."""
+    return NormalizerState(
+        mean=jnp.zeros((size,), jnp.float32),
+        var=jnp.ones((size,), jnp.float32),
+        count=jnp.zeros((), jnp.float32),
+    )
+
+
+def update_normalizer(state: NormalizerState, batch: jax.Array) -> NormalizerState:
+    """Merges a batch into the statistics (Chan et al.'s parallel algorithm).
+
+    Args:
+      state: the statistics so far.
+      batch: new observations, `(N, size)` with `N >= 1`.
+
+    Returns:
+      The statistics of all observations seen, as if computed in one pass.
+    """
+    n = jnp.asarray(batch.shape[0], jnp.float32)
+    batch_mean = jnp.mean(batch, axis=0)
+    batch_var = jnp.var(batch, axis=0)
+    total = state.count + n
+    delta = batch_mean - state.mean
+    mean = state.mean + delta * (n / total)
+    # Summed squared deviations; the prior's var is ignored when count is 0, as it must be.
+    m2 = state.var * state.count + batch_var * n + jnp.square(delta) * (state.count * n / total)
+    return NormalizerState(mean=mean, var=m2 / total, count=total)
+
+
+def normalize(state: NormalizerState, obs: jax.Array) -> jax.Array:
+    """Standardises `obs` by the statistics, clipped to [-10, 10] against outliers."""
+    return jnp.clip((obs - state.mean) / jnp.sqrt(state.var + 1e-8), -10.0, 10.0)
