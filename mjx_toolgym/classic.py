@@ -36,7 +36,7 @@ class ClassicToolEnv(gym.Env):
         render_mode: str | None = None,
     ):
         self.tool = tool
-        self.spec = tool_spec(tool)
+        self.tool_spec = tool_spec(tool)
         self.config = config
         self.model = load_model(tool, config, model_path)
         self.data = mujoco.MjData(self.model)
@@ -54,7 +54,7 @@ class ClassicToolEnv(gym.Env):
     def sample_episode(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
         """Draws one episode's screw pose, start pose and noise from `rng`."""
         u = rng.random(obs_lib.NUM_EPISODE_UNIFORMS)
-        return obs_lib.episode_from_uniforms(np, u, self.spec, self.config, self.tooltip_offset)
+        return obs_lib.episode_from_uniforms(np, u, self.tool_spec, self.config, self.tooltip_offset)
 
     def _observe(self) -> tuple[np.ndarray, float, dict[str, Any]]:
         ep = self._episode
@@ -69,10 +69,10 @@ class ClassicToolEnv(gym.Env):
             self.config.anchor,
         )
         pos_err, yaw_err = obs_lib.task_errors(
-            np, qpos, self.tooltip_offset, ep["screw_pos"], ep["screw_yaw"], self.spec
+            np, qpos, self.tooltip_offset, ep["screw_pos"], ep["screw_yaw"], self.tool_spec
         )
         info = {
-            "success": bool(obs_lib.is_success(np, pos_err, yaw_err, self.spec)),
+            "success": bool(obs_lib.is_success(np, pos_err, yaw_err, self.tool_spec)),
             "pos_error": float(pos_err),
             "yaw_error": float(yaw_err),
             "nonfinite": False,

@@ -28,7 +28,7 @@ class ToolEnv(Env):
 
     Attributes:
       tool: the tool's name.
-      spec: the tool's `ToolSpec`.
+      tool_spec: the tool's `ToolSpec`.
       config: the `TaskConfig`.
       mj_model: the C MuJoCo model (for rendering and the classic twin).
       mjx_model: the same model on the device.
@@ -37,7 +37,7 @@ class ToolEnv(Env):
 
     def __init__(self, tool: str, config: TaskConfig, model_path: str | None = None):
         self.tool = tool
-        self.spec = tool_spec(tool)
+        self.tool_spec = tool_spec(tool)
         self.config = config
         self.mj_model = load_model(tool, config, model_path)
         self.mjx_model = mjx.put_model(self.mj_model)
@@ -60,7 +60,7 @@ class ToolEnv(Env):
         """Draws one episode's screw pose, start pose and noise from `key`."""
         u = jax.random.uniform(key, (obs_lib.NUM_EPISODE_UNIFORMS,))
         return obs_lib.episode_from_uniforms(
-            jnp, u, self.spec, self.config, jnp.asarray(self.tooltip_offset, jnp.float32)
+            jnp, u, self.tool_spec, self.config, jnp.asarray(self.tooltip_offset, jnp.float32)
         )
 
     def reset(self, rng: jax.Array) -> State:
@@ -115,10 +115,10 @@ class ToolEnv(Env):
             self.config.anchor,
         )
         pos_err, yaw_err = obs_lib.task_errors(
-            jnp, data.qpos, offset, info["screw_pos"], info["screw_yaw"], self.spec
+            jnp, data.qpos, offset, info["screw_pos"], info["screw_yaw"], self.tool_spec
         )
         metrics = {
-            "success": obs_lib.is_success(jnp, pos_err, yaw_err, self.spec).astype(jnp.float32),
+            "success": obs_lib.is_success(jnp, pos_err, yaw_err, self.tool_spec).astype(jnp.float32),
             "pos_error": pos_err,
             "yaw_error": yaw_err,
             "nonfinite": jnp.zeros(()),
@@ -219,7 +219,7 @@ def make_env(
 
     Returns:
       An env with brax's API: `reset(key)`, `step(state, action)`, `observation_size`,
-      `action_size`; plus `obs_layout`, `mj_model`, `mjx_model`, `spec`, `config`.
+      `action_size`; plus `obs_layout`, `mj_model`, `mjx_model`, `tool_spec`, `config`.
 
     Raises:
       ValueError: an unknown tool or option, or an out-of-range value.

@@ -45,7 +45,10 @@ def nets():
 
 @pytest.fixture(scope="module")
 def params(nets):
-    return init_params(nets, jax.random.PRNGKey(0), OBS_SIZE, ACTION_SIZE)
+    # Jitted throughout: on CPU one compile beats dispatching every op of a net eagerly.
+    return jax.jit(init_params, static_argnums=(0, 2, 3))(
+        nets, jax.random.PRNGKey(0), OBS_SIZE, ACTION_SIZE
+    )
 
 
 def _reference_log_prob(mean, log_std, u):
@@ -105,7 +108,9 @@ def test_sample_action_is_tanh_of_gaussian_with_its_log_prob(nets, params):
     mean, log_std = nets.actor.apply(actor_params, obs)
     assert action.shape == (512, ACTION_SIZE) and log_prob.shape == (512,)
     assert np.all(np.abs(action) <= 1.0)
-    np.testing.assert_allclose(deterministic_action(actor_params, nets.actor, obs), np.tanh(mean))
+    np.testing.assert_allclose(
+        deterministic_action(actor_params, nets.actor, obs), np.tanh(mean), rtol=1e-6, atol=1e-7
+    )
     # Recover u from the action; rows near +-1 lose too much precision to invert.
     a = np.asarray(action, np.float64)
     keep = np.all(np.abs(a) < 0.999, axis=-1)
@@ -175,25 +180,31 @@ def test_critic_target_bootstraps_through_truncation_not_termination(nets, param
     )
     np.testing.assert_array_equal(bootstrap_mask(batch.terminated), [0.0, 1.0, 1.0])
 
-    next_action, next_log_prob = sample_action(actor_params, nets.actor, batch.next_obs, key)
-    next_q = np.min(nets.critic.apply(target_params, batch.next_obs, next_action), axis=-1)
+    next_action, next_log_prob = jax.jit(sample_action, static_argnums=1)(
+        actor_params, nets.actor, batch.next_obs, key
+    )
+    next_q = np.min(jax.jit(nets.critic.apply)(target_params, batch.next_obs, next_action), -1)
     soft_value = next_q - 0.2 * np.asarray(next_log_prob)
     by_hand = np.asarray(batch.reward) + discount * np.array([0.0, 1.0, 1.0]) * soft_value
 
-    target = critic_target(target_params, actor_params, log_alpha, batch, key, nets, discount)
+    target = jax.jit(critic_target)(
+        target_params, actor_params, log_alpha, batch, key, nets, discount
+    )
     assert float(target[0]) == float(batch.reward[0])
     assert abs(float(target[1] - batch.reward[1])) > 1e-3
     np.testing.assert_allclose(target, by_hand, rtol=1e-5, atol=1e-5)
 
-    loss, aux = critic_loss(
+    loss, aux = jax.jit(critic_loss)(
         critic_params, target_params, actor_params, log_alpha, batch, key, nets, discount
     )
-    q = np.asarray(nets.critic.apply(critic_params, batch.obs, batch.action))
-    assert float(loss) == pytest.approx(np.mean(np.sum((q - by_hand[:, None]) ** 2, -1)), 1e-5)
-    assert float(aux["target"]) == pytest.approx(by_hand.mean(), abs=1e-5)
+    q = np.asarray(jax.jit(nets.critic.apply)(critic_params, batch.obs, batch.action))
+    assert float(loss) == pytest.approx(
+        float(np.mean(np.sum((q - by_hand[:, None]) ** 2, -1))), 1e-5
+    )
+    assert float(aux["target"]) == pytest.approx(float(by_hand.mean()), abs=1e-5)
 
     # Only the online critic is trained by this loss.
-    grads = jax.grad(critic_loss, argnums=(1, 2), has_aux=True)(
+    grads = jax.jit(jax.grad(critic_loss, argnums=(1, 2), has_aux=True))(
         critic_params, target_params, actor_params, log_alpha, batch, key, nets, discount
     )[0]
     assert all(np.all(g == 0) for g in jax.tree.leaves(grads))
@@ -203,10 +214,10 @@ def test_actor_loss_reports_entropy_of_its_samples(nets, params):
     actor_params, critic_params = params
     obs = jax.random.normal(jax.random.PRNGKey(7), (64, OBS_SIZE))
     key = jax.random.PRNGKey(8)
-    (loss, aux), grads = jax.value_and_grad(actor_loss, has_aux=True)(
+    (loss, aux), grads = jax.jit(jax.value_and_grad(actor_loss, has_aux=True))(
         actor_params, critic_params, jnp.log(0.1), obs, key, nets
     )
-    _, log_prob = sample_action(actor_params, nets.actor, obs, key)
+    _, log_prob = jax.jit(sample_action, static_argnums=1)(actor_params, nets.actor, obs, key)
     assert float(aux["entropy"]) == pytest.approx(-float(jnp.mean(log_prob)), abs=1e-5)
     assert np.isfinite(float(loss))
     assert any(np.any(g != 0) for g in jax.tree.leaves(grads))
@@ -289,7 +300,9 @@ def test_sac_learns_a_one_step_bandit():
     obs_size, action_size, n, steps, batch_size = 2, 1, 4096, 300, 256
     nets = make_networks(obs_size, action_size, hidden=(64, 64))
     keys = jax.random.split(jax.random.PRNGKey(0), 6)
-    actor_params, critic_params = init_params(nets, keys[0], obs_size, action_size)
+    actor_params, critic_params = jax.jit(init_params, static_argnums=(0, 2, 3))(
+        nets, keys[0], obs_size, action_size
+    )
     obs = jax.random.uniform(keys[1], (n, obs_size), minval=-1.0, maxval=1.0)
     action = jax.random.uniform(keys[2], (n, action_size), minval=-1.0, maxval=1.0)
     reward = -jnp.sum(jnp.square(action - obs[:, :1]), axis=-1)

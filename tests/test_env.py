@@ -1,0 +1,133 @@
+"""The MJX env: shapes, noise, auto-reset, the non-finite guard, bad arguments."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mjx_toolgym
+from mjx_toolgym import obs as obs_lib
+from mjx_toolgym.tasks import tool_spec
+
+NUM_ENVS = 8
+NUM_STEPS = 20
+EPISODE_LENGTH = 5  # short episodes, so 20 steps hold several auto-resets
+
+
+@pytest.fixture(scope="module", params=mjx_toolgym.TOOLS)
+def rollout(request):
+    """A jitted, vmapped reset + 20 random steps of one tool, with auto-reset every 5 steps."""
+    env = mjx_toolgym.make_env(request.param, episode_length=EPISODE_LENGTH)
+
+    @jax.jit
+    def run(key):
+        states, history = mjx_toolgym.env.random_rollout(env, key, NUM_ENVS, NUM_STEPS)
+        first = jax.vmap(env.reset)(jax.random.split(jax.random.split(key)[0], NUM_ENVS))
+        return first, history
+
+    return env, run
+
+
+def test_shapes_and_finite(rollout):
+    env, run = rollout
+    first, history = run(jax.random.PRNGKey(0))
+    assert first.obs.shape == (NUM_ENVS, env.observation_size)
+    assert history.obs.shape == (NUM_STEPS, NUM_ENVS, env.observation_size)
+    assert history.reward.shape == (NUM_STEPS, NUM_ENVS)
+    assert env.action_size == 4 and env.observation_size == 15
+    for leaf in (history.obs, history.reward, history.info["final_obs"], history.done):
+        assert bool(jnp.all(jnp.isfinite(leaf)))
+    assert set(history.metrics) >= {"success", "pos_error", "yaw_error", "nonfinite"}
+    assert float(history.metrics["nonfinite"].sum()) == 0.0
+
+
+def test_noise_bounds_differ_across_envs_and_resets(rollout):
+    env, run = rollout
+    first, history = run(jax.random.PRNGKey(1))
+    spec = env.tool_spec
+    noise = np.asarray(history.info["noise"])  # (steps, envs, 3)
+    x_min, y_min, x_max, y_max = spec.noise_box
+    assert np.all((noise[..., 0] >= x_min) & (noise[..., 0] <= x_max))
+    assert np.all((noise[..., 1] >= y_min) & (noise[..., 1] <= y_max))
+    assert np.all(np.abs(noise[..., 2]) <= spec.yaw_noise)
+    # Different across the envs of one batch.
+    assert len(np.unique(np.round(np.asarray(first.info["noise"][:, 2]), 7))) == NUM_ENVS
+    # Resampled at every auto-reset: episodes end at steps 5, 10, 15, 20.
+    done = np.asarray(history.done)
+    assert done[EPISODE_LENGTH - 1].all()
+    for t in range(EPISODE_LENGTH - 1, NUM_STEPS - 1, EPISODE_LENGTH):
+        assert np.all(noise[t + 1] != noise[t]), f"noise not resampled after step {t}"
+        # Within an episode the noise stays fixed.
+        assert np.all(noise[t + 1] == noise[t + EPISODE_LENGTH - 1])
+    # The transition keeps the true final observation; obs is already the next episode's.
+    t = EPISODE_LENGTH - 1
+    final_obs, new_obs = history.info["final_obs"][t], history.obs[t]
+    assert not np.allclose(final_obs, new_obs)
+    assert np.allclose(history.info["final_obs"][t - 1], history.obs[t - 1])
+
+
+def test_identical_keys_give_identical_noise(rollout):
+    _, run = rollout
+    a = run(jax.random.PRNGKey(7))[1].info["noise"]
+    b = run(jax.random.PRNGKey(7))[1].info["noise"]
+    c = run(jax.random.PRNGKey(8))[1].info["noise"]
+    np.testing.assert_array_equal(a, b)
+    assert not np.allclose(a, c)
+
+
+def test_observation_layout_and_anchor():
+    env = mjx_toolgym.make_env("normal_wrench", auto_reset=False)
+    no_anchor = mjx_toolgym.make_env("normal_wrench", auto_reset=False, anchor=False)
+    key = jax.random.PRNGKey(3)
+    episode = env.sample_episode(key)
+    state = env.reset_to(episode, key, forward=False)
+    blind = no_anchor.reset_to(episode, key, forward=False)
+    layout = env.obs_layout
+    assert list(layout) == ["ee_pose", "tooltip_pose", "screw_pose"]
+    ee = state.obs[layout["ee_pose"]]
+    np.testing.assert_allclose(ee[:3], episode["qpos"][:3], atol=1e-6)
+    np.testing.assert_allclose(ee[3:], [np.cos(episode["qpos"][3]), np.sin(episode["qpos"][3])],
+                               atol=1e-6)
+    np.testing.assert_array_equal(blind.obs[layout["ee_pose"]], np.zeros(5))
+    np.testing.assert_array_equal(blind.obs[5:], state.obs[5:])
+    screw = state.obs[layout["screw_pose"]]
+    np.testing.assert_allclose(screw[:3], episode["screw_pos"], atol=1e-6)
+    # The observed tooltip is off the true one by the noise, rotated into the tool frame.
+    true_tip, true_yaw = obs_lib.tooltip_pose(np, np.asarray(episode["qpos"]),
+                                              env.tooltip_offset)
+    observed = state.obs[layout["tooltip_pose"]]
+    offset_world = np.asarray(observed[:3]) - true_tip
+    c, s = np.cos(true_yaw), np.sin(true_yaw)
+    in_tool = np.array([c * offset_world[0] + s * offset_world[1],
+                        -s * offset_world[0] + c * offset_world[1]])
+    np.testing.assert_allclose(in_tool, episode["noise"][:2], atol=1e-6)
+    assert env.mj_model is not None and env.mjx_model is not None
+
+
+def test_nonfinite_state_ends_only_that_episode():
+    env = mjx_toolgym.make_env("normal_wrench", auto_reset=False)
+    keys = jax.random.split(jax.random.PRNGKey(4), 2)
+    state = jax.vmap(env.reset)(keys)
+    poisoned = state.pipeline_state.qvel.at[0].set(jnp.array([jnp.inf, 0.0, 0.0, 0.0]))
+    state = state.replace(pipeline_state=state.pipeline_state.replace(qvel=poisoned))
+    stepped = jax.vmap(env.step)(state, jnp.zeros((2, 4)))
+    assert stepped.metrics["nonfinite"].tolist() == [1.0, 0.0]
+    assert stepped.done.tolist() == [1.0, 0.0]
+    assert stepped.info["truncated"].tolist() == [1.0, 0.0]
+    assert bool(jnp.all(jnp.isfinite(stepped.obs))) and bool(jnp.all(jnp.isfinite(stepped.reward)))
+
+
+def test_bad_arguments_name_the_value():
+    with pytest.raises(ValueError, match=r"'hammer'.*normal_wrench, pipe_wrench"):
+        mjx_toolgym.make_env("hammer")
+    with pytest.raises(ValueError, match="unknown task option 'episode_lenght'"):
+        mjx_toolgym.make_env("screwdriver", episode_lenght=10)
+    with pytest.raises(ValueError, match="episode_length=0"):
+        mjx_toolgym.make_env("screwdriver", episode_length=0)
+    with pytest.raises(ValueError, match="noise_scale=-1"):
+        mjx_toolgym.make_classic_env("screwdriver", noise_scale=-1)
+    with pytest.raises(ValueError, match="start_z_range"):
+        mjx_toolgym.make_env("pipe_wrench", start_z_range=(0.0, 0.01))
+    with pytest.raises(ValueError, match="failed to load"):
+        mjx_toolgym.make_env("pipe_wrench", model_path=__file__)
+    assert tool_spec("screwdriver").screw == "slot"
