@@ -1,0 +1,215 @@
+"""Exported policies: one self-describing `.npz` file, run with numpy alone.
+
+This module imports neither jax nor mujoco, so a trained policy runs anywhere numpy does.
+The file holds the actor's dense layers, the observation normaliser, and a JSON record of
+the format version, tool, anchor flag, observation layout, action scaling, architecture and
+package versions. `python -m mjx_toolgym.export RUN_DIR` writes it from a run's checkpoint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FORMAT = "mjx_toolgym.policy"
+FORMAT_VERSION = 1
+
+
+class PolicyFileError(ValueError):
+    """An exported policy that cannot be used as asked; the message says why."""
+
+
+def _dense_layers(actor_params: Any) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The actor's (kernel, bias) pairs in order, from its Flax param tree."""
+    tree = actor_params["params"] if "params" in actor_params else actor_params
+    mlp = tree["MLP_0"]
+    names = sorted(mlp, key=lambda n: int(n.split("_")[-1]))
+    return [(np.asarray(mlp[n]["kernel"], np.float32), np.asarray(mlp[n]["bias"], np.float32))
+            for n in names]
+
+
+def _versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    found = {}
+    for name in ("mjx_toolgym", "jax", "flax", "mujoco", "mujoco-mjx", "numpy"):
+        try:
+            found[name] = version(name)
+        except PackageNotFoundError:
+            found[name] = "not installed"
+    return found
+
+
+def export_policy(path: str | Path, actor_params: Any, normalizer: Any, config: Any) -> Path:
+    """Writes the deterministic policy of a trained actor to `path` (atomically).
+
+    Args:
+      path: the `.npz` file to write.
+      actor_params: the actor's Flax params.
+      normalizer: the observation normaliser state (mean, var).
+      config: the run's `TrainConfig`.
+
+    Returns:
+      The path written.
+    """
+    from mjx_toolgym.obs import ACTION_SIZE, OBS_LAYOUT, OBSERVATION_SIZE
+    from mjx_toolgym.tasks import make_task_config
+
+    task = make_task_config(episode_length=config.episode_length, noise_scale=config.noise_scale)
+    layers = _dense_layers(actor_params)
+    metadata = {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "tool": config.tool,
+        "anchor": bool(config.anchor),
+        "observation_size": OBSERVATION_SIZE,
+        "action_size": ACTION_SIZE,
+        "obs_layout": {k: [s.start, s.stop] for k, s in OBS_LAYOUT.items()},
+        "action_scale": {"pos_m": task.action_scale_pos, "yaw_rad": task.action_scale_yaw},
+        "architecture": {
+            "hidden": list(config.hidden),
+            "activation": "relu",
+            "output": "tanh(mean) of a tanh-Gaussian; the mean is the first half of the last layer",
+        },
+        "normalize_obs": bool(config.normalize_obs),
+        "train_config": {k: list(v) if isinstance(v, tuple) else v
+                         for k, v in dataclasses.asdict(config).items()},
+        "versions": _versions(),
+    }
+    arrays = {f"kernel_{i}": k for i, (k, _) in enumerate(layers)}
+    arrays.update({f"bias_{i}": b for i, (_, b) in enumerate(layers)})
+    arrays["norm_mean"] = np.asarray(normalizer.mean, np.float32)
+    arrays["norm_var"] = np.asarray(normalizer.var, np.float32)
+    arrays["metadata"] = np.frombuffer(json.dumps(metadata).encode(), np.uint8)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez(tmp, **arrays)
+    os.replace(tmp, path)
+    return path
+
+
+class NumpyPolicy:
+    """A loaded policy: `policy(obs) -> action`, deterministic, for (15,) or (N, 15) inputs.
+
+    Attributes:
+      tool, anchor, observation_size, action_size, metadata.
+    """
+
+    def __init__(self, arrays: dict[str, np.ndarray], metadata: dict[str, Any]):
+        self.metadata = metadata
+        self.tool = metadata["tool"]
+        self.anchor = metadata["anchor"]
+        self.observation_size = metadata["observation_size"]
+        self.action_size = metadata["action_size"]
+        count = len([k for k in arrays if k.startswith("kernel_")])
+        self._layers = [(arrays[f"kernel_{i}"], arrays[f"bias_{i}"]) for i in range(count)]
+        self._mean = arrays["norm_mean"]
+        self._std = np.sqrt(arrays["norm_var"] + 1e-8)
+        self._normalize = metadata["normalize_obs"]
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        x = np.asarray(obs, np.float32)
+        if x.shape[-1] != self.observation_size:
+            raise PolicyFileError(
+                f"observation has size {x.shape[-1]}; this {self.tool} policy expects "
+                f"{self.observation_size}"
+            )
+        if self._normalize:
+            x = np.clip((x - self._mean) / self._std, -10.0, 10.0)
+        for kernel, bias in self._layers[:-1]:
+            x = np.maximum(x @ kernel + bias, 0.0)
+        kernel, bias = self._layers[-1]
+        out = x @ kernel + bias
+        return np.tanh(out[..., : self.action_size])
+
+
+def load_policy(
+    path: str | Path, tool: str | None = None, observation_size: int | None = None
+) -> NumpyPolicy:
+    """Loads an exported policy, checking it is what the caller expects.
+
+    Args:
+      path: the `.npz` file from `export_policy`.
+      tool: if given, the tool the policy must be for.
+      observation_size: if given, the observation size it must take.
+
+    Raises:
+      PolicyFileError: a missing file, another format or version, another tool or
+        observation size; the message says which and what was expected.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise PolicyFileError(f"policy file {path} does not exist; give the path of a policy.npz")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+        metadata = json.loads(arrays.pop("metadata").tobytes().decode())
+    except (OSError, ValueError, KeyError) as err:
+        raise PolicyFileError(
+            f"{path} is not an mjx_toolgym policy file ({err}); export one with "
+            "python -m mjx_toolgym.export RUN_DIR"
+        ) from err
+    if metadata.get("format") != FORMAT:
+        raise PolicyFileError(
+            f"{path} has format {metadata.get('format')!r}; expected {FORMAT!r}"
+        )
+    if metadata.get("format_version") != FORMAT_VERSION:
+        raise PolicyFileError(
+            f"{path} has format version {metadata.get('format_version')!r}; this mjx_toolgym "
+            f"reads version {FORMAT_VERSION}"
+        )
+    if tool is not None and metadata["tool"] != tool:
+        raise PolicyFileError(
+            f"{path} is a policy for tool {metadata['tool']!r}; expected {tool!r}"
+        )
+    if observation_size is not None and metadata["observation_size"] != observation_size:
+        raise PolicyFileError(
+            f"{path} takes observations of size {metadata['observation_size']}; expected "
+            f"{observation_size}"
+        )
+    return NumpyPolicy(arrays, metadata)
+
+
+def export_run(run_dir: str | Path) -> Path:
+    """Exports the policy of the latest checkpoint in `run_dir` to `run_dir/policy.npz`."""
+    import jax
+
+    from mjx_toolgym.sac.checkpoint import CheckpointManager
+    from mjx_toolgym.sac.trainer import make_train_config, make_train_fns
+    from mjx_toolgym.train import CONFIG_FILE_NAME
+
+    run_dir = Path(run_dir)
+    record_file = run_dir / CONFIG_FILE_NAME
+    if not record_file.is_file():
+        raise PolicyFileError(f"{run_dir} holds no training run ({CONFIG_FILE_NAME} missing)")
+    config = make_train_config(**json.loads(record_file.read_text())["config"])
+    fns = make_train_fns(config)
+    template = jax.eval_shape(fns.init, jax.random.PRNGKey(0))
+    template = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), template)
+    state, _, _ = CheckpointManager(run_dir / "checkpoints").restore_latest(template, False)
+    return export_policy(run_dir / "policy.npz", state.actor_params, state.normalizer, config)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m mjx_toolgym.export RUN_DIR`."""
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) != 1:
+        print("usage: python -m mjx_toolgym.export RUN_DIR", file=sys.stderr)
+        return 2
+    try:
+        print(f"wrote {export_run(argv[0])}")
+    except (PolicyFileError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,104 @@
+"""Orbax checkpoints of the whole train state, written atomically, restored with fallback.
+
+Orbax writes each checkpoint into a temporary folder and renames it when complete, so a
+process killed mid-write leaves the previous checkpoint intact. On restore, a checkpoint
+that fails to load (corrupt, partial) is reported and the one before it is used.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import jax
+import orbax.checkpoint as ocp
+
+from mjx_toolgym.sac.trainer import TrainState
+
+
+def _strip_empty(tree):
+    """Drops zero-size leaves (orbax cannot save them; mjx.Data has several)."""
+    return jax.tree_util.tree_map(lambda x: None if x.size == 0 else x, tree)
+
+
+def _refill(stripped, template):
+    """Puts the zero-size leaves of `template` back into a restored `_strip_empty` tree."""
+    leaves, treedef = jax.tree_util.tree_flatten(template)
+    restored = iter(jax.tree_util.tree_leaves(stripped))
+    return jax.tree_util.tree_unflatten(
+        treedef, [leaf if leaf.size == 0 else next(restored) for leaf in leaves]
+    )
+
+
+class CheckpointManager:
+    """Saves and restores `TrainState`s under `directory/<epoch>/`.
+
+    Args:
+      directory: the run's checkpoint folder.
+      max_to_keep: how many of the newest checkpoints to keep.
+    """
+
+    def __init__(self, directory: Path, max_to_keep: int = 3):
+        self.directory = Path(directory).absolute()
+        options = ocp.CheckpointManagerOptions(
+            max_to_keep=max_to_keep, create=True, enable_async_checkpointing=False
+        )
+        self._manager = ocp.CheckpointManager(
+            self.directory, item_names=("state", "replay"), options=options
+        )
+
+    def latest_epoch(self) -> int | None:
+        """The newest saved epoch, or None."""
+        return self._manager.latest_step()
+
+    def save(self, epoch: int, state: TrainState, with_buffer: bool) -> None:
+        """Saves `state` as epoch `epoch`; the replay buffer only if `with_buffer`."""
+        items = {"state": ocp.args.StandardSave(_strip_empty(state.replace(replay=None)))}
+        if with_buffer:
+            items["replay"] = ocp.args.StandardSave(state.replay)
+        self._manager.save(epoch, args=ocp.args.Composite(**items), force=True)
+        self._manager.wait_until_finished()
+
+    def restore_latest(self, template: TrainState, with_buffer: bool) -> tuple[TrainState, int, str]:
+        """Restores the newest loadable checkpoint into the structure of `template`.
+
+        Returns:
+          (state, epoch, a one-line note for the user).
+
+        Raises:
+          ValueError: no checkpoint could be loaded.
+        """
+        epochs = sorted(self._manager.all_steps(), reverse=True)
+        if not epochs:
+            raise ValueError(f"no checkpoint in {self.directory}; start without --resume")
+        core = template.replace(replay=None)
+        abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, _strip_empty(core))
+        for epoch in epochs:
+            try:
+                restored = self._manager.restore(
+                    epoch, args=ocp.args.Composite(state=ocp.args.StandardRestore(abstract))
+                )
+            except Exception as err:  # orbax raises many types for damaged files
+                warnings.warn(
+                    f"checkpoint {self.directory / str(epoch)} failed to load ({err!s:.200}); "
+                    "trying the previous one", stacklevel=2
+                )
+                continue
+            state = _refill(restored["state"], core).replace(replay=template.replay)
+            note = f"resumed from epoch {epoch} ({self.directory / str(epoch)})"
+            has_buffer = (self.directory / str(epoch) / "replay").exists()
+            if with_buffer and has_buffer:
+                buffer_abstract = jax.tree_util.tree_map(
+                    ocp.utils.to_shape_dtype_struct, template.replay
+                )
+                buffer = self._manager.restore(
+                    epoch, args=ocp.args.Composite(replay=ocp.args.StandardRestore(buffer_abstract))
+                )["replay"]
+                state = state.replace(replay=buffer)
+                note += " with its replay buffer"
+            else:
+                note += "; the replay buffer was not checkpointed and starts empty"
+            return state, epoch, note
+        raise ValueError(
+            f"every checkpoint in {self.directory} failed to load; start a new --run-dir"
+        )

@@ -1,0 +1,414 @@
+"""SAC on thousands of parallel MJX envs: the config, the train state and the jitted epoch.
+
+One epoch is a single jitted function: a `lax.scan` over `steps_per_epoch` steps of the
+vmapped env, each followed by `grad_steps_per_env_step` gradient steps on batches drawn from
+the device-resident replay buffer. `train(key, config)` chains `init` and epochs in one
+`lax.scan`, so it is pure and vmaps over seeds; the CLI (`mjx_toolgym.train`) calls the same
+`init` and `epoch` from a Python loop to log, evaluate and checkpoint between epochs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Callable
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import optax
+
+from mjx_toolgym.env import make_env
+from mjx_toolgym.sac import losses, networks, replay
+from mjx_toolgym.tasks import TOOLS
+
+EVAL_SEED_BASE = 2**30
+"""Held-out evaluation episodes use keys PRNGKey(EVAL_SEED_BASE + i): a root disjoint from
+every training seed (training keys descend from PRNGKey(seed) with seed < EVAL_SEED_BASE)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Everything that defines a training run (docs/DESIGN.md gives the reasons).
+
+    Attributes:
+      tool: the task, one of `mjx_toolgym.TOOLS`.
+      anchor: observe the true end-effector pose; False is the paper's "DRL w/o Anchor".
+      num_envs: parallel MJX envs.
+      total_steps: env transitions to collect, summed over envs.
+      seed: drives every random key of the run.
+      batch_size: transitions per gradient step.
+      grad_steps_per_env_step: gradient steps after each step of all `num_envs` envs.
+      buffer_capacity: replay transitions kept (a ring).
+      warmup_steps: transitions collected with uniform random actions before the policy acts.
+      learning_starts: transitions in the buffer before gradient steps begin.
+      discount: the return's discount factor.
+      tau: Polyak rate of the target critics.
+      actor_lr: Adam learning rate of the actor (paper: 1e-3).
+      critic_lr: Adam learning rate of the critics (paper: 1e-3).
+      alpha_lr: Adam learning rate of the log-temperature.
+      init_alpha: starting temperature.
+      target_entropy_per_dim: target entropy per action dimension (total = this x 4).
+      hidden: sizes of the hidden layers of actor and critics (paper: 256, 256).
+      normalize_obs: normalise observations with running statistics.
+      steps_per_epoch: vectorised env steps per jitted epoch (between logs).
+      eval_every: evaluate every this many epochs (0: only at the end).
+      eval_episodes: held-out evaluation episodes (fixed keys, deterministic policy).
+      checkpoint_every: checkpoint every this many epochs (0: only at the end).
+      checkpoint_buffer: include the replay buffer in checkpoints (exact resume).
+      episode_length: control steps per episode (the task's truncation).
+      noise_scale: multiplies the tool's observation-noise ranges.
+    """
+
+    tool: str = "normal_wrench"
+    anchor: bool = True
+    num_envs: int = 32
+    total_steps: int = 64_000
+    seed: int = 0
+    batch_size: int = 256
+    grad_steps_per_env_step: int = 8
+    buffer_capacity: int = 200_000
+    warmup_steps: int = 4_000
+    learning_starts: int = 4_000
+    discount: float = 0.97
+    tau: float = 0.005
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
+    alpha_lr: float = 3e-4
+    init_alpha: float = 0.1
+    target_entropy_per_dim: float = -1.0
+    hidden: tuple[int, ...] = (256, 256)
+    normalize_obs: bool = True
+    steps_per_epoch: int = 50
+    eval_every: int = 5
+    eval_episodes: int = 64
+    checkpoint_every: int = 5
+    checkpoint_buffer: bool = False
+    episode_length: int = 80
+    noise_scale: float = 1.0
+
+    @property
+    def num_epochs(self) -> int:
+        """Epochs needed to collect `total_steps` transitions (the last may overshoot)."""
+        return math.ceil(self.total_steps / (self.num_envs * self.steps_per_epoch))
+
+    @property
+    def target_entropy(self) -> float:
+        return self.target_entropy_per_dim * 4
+
+
+def _fail(field: str, value: Any, fix: str) -> None:
+    raise ValueError(f"{field}={value!r}: {fix}")
+
+
+def make_train_config(**overrides: Any) -> TrainConfig:
+    """Builds a validated `TrainConfig` from overrides of its defaults.
+
+    Raises:
+      ValueError: an unknown field, an out-of-range or inconsistent value; the message names
+        the field, the value and the fix.
+    """
+    fields = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    for name in overrides:
+        if name not in fields:
+            _fail(name, overrides[name], f"unknown setting; valid: {', '.join(sorted(fields))}")
+    if "hidden" in overrides:
+        overrides = {**overrides, "hidden": tuple(overrides["hidden"])}
+    config = TrainConfig(**overrides)
+    if config.tool not in TOOLS:
+        _fail("tool", config.tool, f"choose one of {', '.join(TOOLS)}")
+    positive = (
+        "num_envs", "total_steps", "batch_size", "buffer_capacity", "steps_per_epoch",
+        "eval_episodes", "episode_length",
+    )
+    for name in positive:
+        value = getattr(config, name)
+        if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+            _fail(name, value, "must be a positive integer")
+    for name in ("grad_steps_per_env_step", "warmup_steps", "learning_starts", "eval_every",
+                 "checkpoint_every", "seed"):
+        value = getattr(config, name)
+        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+            _fail(name, value, "must be a non-negative integer")
+    if config.seed >= EVAL_SEED_BASE:
+        _fail("seed", config.seed, f"must be below {EVAL_SEED_BASE} (held-out eval seeds)")
+    if not 0.0 < config.discount < 1.0:
+        _fail("discount", config.discount, "must be in (0, 1)")
+    if not 0.0 < config.tau <= 1.0:
+        _fail("tau", config.tau, "must be in (0, 1]")
+    for name in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha"):
+        if not getattr(config, name) > 0:
+            _fail(name, getattr(config, name), "must be > 0")
+    if not config.hidden or any(h <= 0 for h in config.hidden):
+        _fail("hidden", config.hidden, "must be a non-empty list of positive layer sizes")
+    if config.batch_size > config.buffer_capacity:
+        _fail("batch_size", config.batch_size,
+              f"is larger than buffer_capacity={config.buffer_capacity}; lower it or raise "
+              "buffer_capacity")
+    if config.num_envs > config.buffer_capacity:
+        _fail("num_envs", config.num_envs,
+              f"exceeds buffer_capacity={config.buffer_capacity}; raise buffer_capacity")
+    if config.learning_starts > config.buffer_capacity:
+        _fail("learning_starts", config.learning_starts,
+              f"exceeds buffer_capacity={config.buffer_capacity}; lower it")
+    if not 0.0 <= config.noise_scale <= 10.0:
+        _fail("noise_scale", config.noise_scale, "must be in [0, 10]")
+    return config
+
+
+@flax.struct.dataclass
+class TrainState:
+    """Everything that changes during training; a plain pytree (jit, vmap and orbax see it)."""
+
+    actor_params: Any
+    critic_params: Any
+    target_critic_params: Any
+    log_alpha: jax.Array
+    actor_opt: Any
+    critic_opt: Any
+    alpha_opt: Any
+    normalizer: networks.NormalizerState
+    replay: replay.ReplayState
+    env_state: Any
+    episode_return: jax.Array
+    key: jax.Array
+    env_steps: jax.Array
+    grad_steps: jax.Array
+
+
+@flax.struct.dataclass
+class TrainFns:
+    """The jittable functions of one configuration (static: build once per run)."""
+
+    init: Callable = flax.struct.field(pytree_node=False)
+    epoch: Callable = flax.struct.field(pytree_node=False)
+    evaluate: Callable = flax.struct.field(pytree_node=False)
+    policy: Callable = flax.struct.field(pytree_node=False)
+    env: Any = flax.struct.field(pytree_node=False)
+
+
+def eval_keys(count: int) -> jax.Array:
+    """The fixed held-out evaluation keys (disjoint from every training seed's stream)."""
+    return jax.vmap(jax.random.PRNGKey)(EVAL_SEED_BASE + jnp.arange(count))
+
+
+def make_train_fns(config: TrainConfig) -> TrainFns:
+    """Builds the env, networks and optimisers of `config` and the functions that use them."""
+    env = make_env(
+        config.tool,
+        anchor=config.anchor,
+        episode_length=config.episode_length,
+        noise_scale=config.noise_scale,
+    )
+    bare_env = env.unwrapped if hasattr(env, "unwrapped") else env.env
+    obs_size, action_size = env.observation_size, env.action_size
+    nets = networks.make_networks(obs_size, action_size, config.hidden)
+    actor_tx = optax.adam(config.actor_lr)
+    critic_tx = optax.adam(config.critic_lr)
+    alpha_tx = optax.adam(config.alpha_lr)
+    num_envs = config.num_envs
+
+    def normalize(normalizer, obs):
+        return networks.normalize(normalizer, obs) if config.normalize_obs else obs
+
+    def policy(actor_params, normalizer, obs):
+        """Deterministic action (tanh of the mean) for raw observations."""
+        return networks.deterministic_action(actor_params, nets.actor, normalize(normalizer, obs))
+
+    def init(key: jax.Array) -> TrainState:
+        key, actor_key, env_key = jax.random.split(key, 3)
+        actor_params, critic_params = networks.init_params(nets, actor_key, obs_size, action_size)
+        log_alpha = jnp.asarray(math.log(config.init_alpha), jnp.float32)
+        env_state = jax.vmap(env.reset)(jax.random.split(env_key, num_envs))
+        return TrainState(
+            actor_params=actor_params,
+            critic_params=critic_params,
+            target_critic_params=critic_params,
+            log_alpha=log_alpha,
+            actor_opt=actor_tx.init(actor_params),
+            critic_opt=critic_tx.init(critic_params),
+            alpha_opt=alpha_tx.init(log_alpha),
+            normalizer=networks.init_normalizer(obs_size),
+            replay=replay.init_replay(config.buffer_capacity, obs_size, action_size),
+            env_state=env_state,
+            episode_return=jnp.zeros((num_envs,)),
+            key=key,
+            env_steps=jnp.zeros((), jnp.int32),
+            grad_steps=jnp.zeros((), jnp.int32),
+        )
+
+    def normalized_batch(normalizer, batch: replay.Transition) -> replay.Transition:
+        return batch.replace(
+            obs=normalize(normalizer, batch.obs), next_obs=normalize(normalizer, batch.next_obs)
+        )
+
+    def gradient_step(state: TrainState, key: jax.Array):
+        sample_key, critic_key, actor_key = jax.random.split(key, 3)
+        batch = normalized_batch(
+            state.normalizer, replay.sample(state.replay, sample_key, config.batch_size)
+        )
+        (critic_loss, critic_aux), critic_grads = jax.value_and_grad(
+            losses.critic_loss, has_aux=True
+        )(
+            state.critic_params, state.target_critic_params, state.actor_params,
+            state.log_alpha, batch, critic_key, nets, config.discount,
+        )
+        updates, critic_opt = critic_tx.update(critic_grads, state.critic_opt)
+        critic_params = optax.apply_updates(state.critic_params, updates)
+        (actor_loss, actor_aux), actor_grads = jax.value_and_grad(
+            losses.actor_loss, has_aux=True
+        )(state.actor_params, critic_params, state.log_alpha, batch.obs, actor_key, nets)
+        updates, actor_opt = actor_tx.update(actor_grads, state.actor_opt)
+        actor_params = optax.apply_updates(state.actor_params, updates)
+        alpha_loss, alpha_grad = jax.value_and_grad(losses.alpha_loss)(
+            state.log_alpha, actor_aux["log_prob"], config.target_entropy
+        )
+        updates, alpha_opt = alpha_tx.update(alpha_grad, state.alpha_opt)
+        log_alpha = optax.apply_updates(state.log_alpha, updates)
+        state = state.replace(
+            actor_params=actor_params,
+            critic_params=critic_params,
+            target_critic_params=losses.polyak_update(
+                state.target_critic_params, critic_params, config.tau
+            ),
+            log_alpha=log_alpha,
+            actor_opt=actor_opt,
+            critic_opt=critic_opt,
+            alpha_opt=alpha_opt,
+            grad_steps=state.grad_steps + 1,
+        )
+        metrics = {
+            "critic_loss": critic_loss,
+            "actor_loss": actor_loss,
+            "alpha_loss": alpha_loss,
+            "q": critic_aux["q"],
+            "entropy": actor_aux["entropy"],
+        }
+        return state, metrics
+
+    def learn(state: TrainState, key: jax.Array):
+        def run(state):
+            keys = jax.random.split(key, config.grad_steps_per_env_step)
+            state, metrics = jax.lax.scan(gradient_step, state, keys)
+            return state, jax.tree_util.tree_map(jnp.mean, metrics)
+
+        def skip(state):
+            zero = jnp.zeros(())
+            names = ("critic_loss", "actor_loss", "alpha_loss", "q", "entropy")
+            return state, {name: zero for name in names}
+
+        ready = state.replay.size >= max(config.learning_starts, config.batch_size)
+        if config.grad_steps_per_env_step == 0:
+            return skip(state)
+        return jax.lax.cond(ready, run, skip, state)
+
+    def env_step(state: TrainState, _):
+        key, action_key, random_key, learn_key = jax.random.split(state.key, 4)
+        obs = state.env_state.obs
+        policy_action, _ = networks.sample_action(
+            state.actor_params, nets.actor, normalize(state.normalizer, obs), action_key
+        )
+        random_action = jax.random.uniform(random_key, policy_action.shape, minval=-1, maxval=1)
+        action = jnp.where(state.env_steps < config.warmup_steps, random_action, policy_action)
+        next_env_state = jax.vmap(env.step)(state.env_state, action)
+        info = next_env_state.info
+        transition = replay.Transition(
+            obs=obs,
+            action=action,
+            reward=next_env_state.reward,
+            next_obs=info["final_obs"],
+            terminated=info["terminated"],
+            truncated=info["truncated"],
+        )
+        # A non-finite physics step was rolled back and truncated; its transition says nothing
+        # about the dynamics, so it never enters the buffer (its reward is finite regardless).
+        valid = next_env_state.metrics["nonfinite"] == 0
+        transition = jax.tree_util.tree_map(
+            lambda x: jnp.where(valid.reshape(-1, *([1] * (x.ndim - 1))), x, jnp.zeros_like(x)),
+            transition,
+        )
+        new_replay = replay.insert(state.replay, transition)
+        normalizer = (
+            networks.update_normalizer(state.normalizer, obs) if config.normalize_obs
+            else state.normalizer
+        )
+        episode_return = state.episode_return + next_env_state.reward
+        done = next_env_state.done
+        state = state.replace(
+            replay=new_replay,
+            normalizer=normalizer,
+            env_state=next_env_state,
+            episode_return=jnp.where(done > 0, 0.0, episode_return),
+            key=key,
+            env_steps=state.env_steps + num_envs,
+        )
+        state, learn_metrics = learn(state, learn_key)
+        step_metrics = {
+            "episodes": jnp.sum(done),
+            "return_sum": jnp.sum(episode_return * done),
+            "success_sum": jnp.sum(next_env_state.metrics["success"] * done),
+            "nonfinite": jnp.sum(next_env_state.metrics["nonfinite"]),
+            "reward": jnp.mean(next_env_state.reward),
+            **learn_metrics,
+        }
+        return state, step_metrics
+
+    def epoch(state: TrainState):
+        state, per_step = jax.lax.scan(env_step, state, None, length=config.steps_per_epoch)
+        episodes = jnp.sum(per_step["episodes"])
+        metrics = {
+            "episodes": episodes,
+            "episode_return": jnp.sum(per_step["return_sum"]) / jnp.maximum(episodes, 1),
+            "episode_success": jnp.sum(per_step["success_sum"]) / jnp.maximum(episodes, 1),
+            "nonfinite": jnp.sum(per_step["nonfinite"]),
+            "reward": jnp.mean(per_step["reward"]),
+            "alpha": jnp.exp(state.log_alpha),
+            **{k: jnp.mean(per_step[k]) for k in
+               ("critic_loss", "actor_loss", "alpha_loss", "q", "entropy")},
+        }
+        return state, metrics
+
+    def evaluate(actor_params, normalizer, keys: jax.Array):
+        """Deterministic policy on held-out episodes: success rate, final errors, length."""
+        start = jax.vmap(bare_env.reset)(keys)
+
+        def body(carry, _):
+            state, ended, length = carry
+            action = policy(actor_params, normalizer, state.obs)
+            stepped = jax.vmap(bare_env.step)(state, action)
+            state = jax.tree_util.tree_map(
+                lambda new, old: jnp.where(
+                    ended.reshape(-1, *([1] * (new.ndim - 1))), old, new
+                ),
+                stepped,
+                state,
+            )
+            length = length + (1 - ended)
+            return (state, ended | (stepped.done > 0), length), None
+
+        init_carry = (start, jnp.zeros(keys.shape[0], bool), jnp.zeros(keys.shape[0]))
+        (final, _, length), _ = jax.lax.scan(body, init_carry, None, config.episode_length)
+        return {
+            "eval_success": jnp.mean(final.metrics["success"]),
+            "eval_pos_error": jnp.mean(final.metrics["pos_error"]),
+            "eval_yaw_error": jnp.mean(final.metrics["yaw_error"]),
+            "eval_length": jnp.mean(length),
+        }
+
+    return TrainFns(init=init, epoch=epoch, evaluate=evaluate, policy=policy, env=env)
+
+
+def train(key: jax.Array, config: TrainConfig) -> tuple[TrainState, dict[str, jax.Array]]:
+    """Trains from `key` for `config.num_epochs` epochs: pure, jittable, vmappable over keys.
+
+    Returns:
+      The final state and the per-epoch metrics (leading axis: epochs), with the held-out
+      evaluation of the final policy under `final_eval`.
+    """
+    fns = make_train_fns(config)
+    state = fns.init(key)
+    state, history = jax.lax.scan(lambda s, _: fns.epoch(s), state, None, config.num_epochs)
+    history["final_eval"] = fns.evaluate(
+        state.actor_params, state.normalizer, eval_keys(config.eval_episodes)
+    )
+    return state, history

@@ -1,0 +1,346 @@
+"""`python -m mjx_toolgym.train`: train SAC on a ToolGym task, with logs, checkpoints, resume.
+
+With no arguments it trains the normal wrench on the CPU with a small batch (minutes), prints
+progress, and ends with the held-out success rate and where the run was saved. Settings come
+from `TrainConfig`'s defaults, then a TOML file (`--config train/paper.toml`), then flags.
+Bad input gets one line on stderr naming the setting, the value and the fix, and exit code 2;
+nothing already saved is touched.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import json
+import os
+import platform
+import sys
+import time
+import tomllib
+from pathlib import Path
+from typing import Any, Sequence
+
+from mjx_toolgym.sac.trainer import TrainConfig, make_train_config
+
+CONFIG_FILE_NAME = "config.json"
+CLI_ONLY = ("run_dir", "resume", "config")
+
+
+class UsageError(ValueError):
+    """A user error: printed as one line, exit code 2."""
+
+
+def default_run_dir(config: TrainConfig) -> Path:
+    """runs/<tool>_<anchor|noanchor>_s<seed>."""
+    return Path("runs") / f"{config.tool}_{'anchor' if config.anchor else 'noanchor'}_s{config.seed}"
+
+
+def configs_dir() -> Path:
+    """The folder of the packaged experiment configs (`train/` in a source checkout)."""
+    here = Path(__file__).resolve().parent
+    for candidate in (here / "configs", here.parent / "train"):
+        if candidate.is_dir():
+            return candidate
+    return here.parent / "train"
+
+
+def load_config_file(path: str) -> dict[str, Any]:
+    """Reads a TOML config; a bare name (`paper`) is looked up among the packaged configs."""
+    file = Path(path)
+    if not file.is_file():
+        packaged = configs_dir() / (path if path.endswith(".toml") else f"{path}.toml")
+        if not packaged.is_file():
+            available = sorted(p.stem for p in configs_dir().glob("*.toml"))
+            raise UsageError(
+                f"--config={path!r}: no such file; give a TOML path or one of: "
+                f"{', '.join(available)}"
+            )
+        file = packaged
+    try:
+        values = tomllib.loads(file.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise UsageError(f"--config={str(file)!r}: not valid TOML ({err}); fix the file") from err
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    for key in values:
+        if key not in known:
+            raise UsageError(
+                f"--config={str(file)!r}: unknown key {key!r}; valid keys: {', '.join(sorted(known))}"
+            )
+    return values
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def build_parser(defaults: TrainConfig):
+    """argparse parser with one flag per `TrainConfig` field (help from its docstring)."""
+    import argparse
+
+    docs = _field_docs()
+    parser = argparse.ArgumentParser(
+        prog="python -m mjx_toolgym.train",
+        description="Train SAC on a ToolGym task in MJX.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument("--config", help="TOML file (or packaged name, e.g. 'paper') of settings")
+    parser.add_argument("--run-dir", help="where to save the run (default runs/<tool>_..._s<seed>)")
+    parser.add_argument("--resume", action="store_true", help="continue the run in --run-dir")
+    for field in dataclasses.fields(TrainConfig):
+        value = getattr(defaults, field.name)
+        help_text = docs.get(field.name, "")
+        if isinstance(value, bool):
+            parser.add_argument(
+                _flag(field.name), dest=field.name, action=argparse.BooleanOptionalAction,
+                default=value, help=help_text,
+            )
+        elif isinstance(value, tuple):
+            parser.add_argument(_flag(field.name), dest=field.name, type=int, nargs="+",
+                                default=list(value), help=help_text)
+        else:
+            parser.add_argument(_flag(field.name), dest=field.name, type=type(value),
+                                default=value, help=help_text)
+    return parser
+
+
+def _field_docs() -> dict[str, str]:
+    docs, current = {}, None
+    lines = (TrainConfig.__doc__ or "").splitlines()
+    for line in lines:
+        stripped = line.strip()
+        if ":" in stripped and stripped.split(":")[0].isidentifier() and line.startswith(" " * 6) \
+                and not line.startswith(" " * 8):
+            current, text = stripped.split(":", 1)
+            docs[current] = text.strip()
+        elif current and stripped and line.startswith(" " * 8):
+            docs[current] += " " + stripped
+    return docs
+
+
+def parse_args(argv: Sequence[str]) -> tuple[TrainConfig, Path, bool, dict[str, Any]]:
+    """Resolves defaults < config file < flags into a validated config and the run options."""
+    import argparse
+
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--config")
+    known, _ = pre.parse_known_args(argv)
+    file_values = load_config_file(known.config) if known.config else {}
+    try:
+        defaults = make_train_config(**file_values)
+    except ValueError as err:
+        raise UsageError(f"--config={known.config!r}: {err}") from err
+    parser = build_parser(defaults)
+    args = parser.parse_args(argv)
+    values = {k: v for k, v in vars(args).items() if k not in CLI_ONLY}
+    try:
+        config = make_train_config(**values)
+    except ValueError as err:
+        raise UsageError(str(err)) from err
+    run_dir = Path(args.run_dir) if args.run_dir else default_run_dir(config)
+    return config, run_dir, args.resume, {"config_file": known.config}
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the packages a run depends on."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    names = ("mjx_toolgym", "jax", "jaxlib", "mujoco", "mujoco-mjx", "flax", "optax",
+             "orbax-checkpoint", "brax", "numpy")
+    found = {}
+    for name in names:
+        try:
+            found[name] = version(name)
+        except PackageNotFoundError:
+            found[name] = "not installed"
+    found["python"] = platform.python_version()
+    return found
+
+
+def config_record(config: TrainConfig) -> dict[str, Any]:
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()}
+
+
+def check_run_dir(run_dir: Path, config: TrainConfig, resume: bool) -> None:
+    """Refuses a run dir holding another run (without --resume) or a different config."""
+    saved_file = run_dir / CONFIG_FILE_NAME
+    if not saved_file.is_file():
+        if resume:
+            raise UsageError(
+                f"--resume: {run_dir} holds no run ({CONFIG_FILE_NAME} missing); drop --resume "
+                "to start a new run there"
+            )
+        if run_dir.exists() and any(run_dir.iterdir()):
+            raise UsageError(
+                f"--run-dir={str(run_dir)!r} exists and is not empty; choose a new --run-dir"
+            )
+        return
+    try:
+        saved = json.loads(saved_file.read_text())["config"]
+    except (json.JSONDecodeError, KeyError) as err:
+        raise UsageError(f"{saved_file} is corrupt ({err}); choose a new --run-dir") from err
+    if not resume:
+        raise UsageError(
+            f"--run-dir={str(run_dir)!r} already holds a run (tool={saved.get('tool')!r}, "
+            f"seed={saved.get('seed')!r}); pass --resume to continue it or choose another --run-dir"
+        )
+    current = config_record(config)
+    # total_steps and the cadence settings may change on resume (train longer); the rest
+    # defines the run and must match.
+    free = {"total_steps", "eval_every", "checkpoint_every", "checkpoint_buffer"}
+    for key, value in current.items():
+        if key not in free and saved.get(key) != value:
+            raise UsageError(
+                f"--resume: {key}={value!r} differs from the saved run's {saved.get(key)!r} in "
+                f"{run_dir}; use the saved value or a new --run-dir"
+            )
+
+
+def _format_duration(seconds: float) -> str:
+    seconds = max(0, int(seconds))
+    if seconds >= 3600:
+        return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m"
+    return f"{seconds // 60}m{seconds % 60:02d}s"
+
+
+def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any]) -> dict[str, Any]:
+    """Trains `config` into `run_dir`; returns the final held-out evaluation."""
+    import jax
+
+    from mjx_toolgym.sac import checkpoint, replay
+    from mjx_toolgym.sac.logger import MetricsLogger
+    from mjx_toolgym.sac.trainer import eval_keys, make_train_fns
+
+    _enable_compile_cache(jax)
+    check_run_dir(run_dir, config, resume)
+    device = jax.devices()[0]
+    buffer_bytes = replay.buffer_nbytes(config.buffer_capacity, 15, 4)
+    print(f"device: {device.platform} ({device.device_kind}); replay buffer "
+          f"{config.buffer_capacity:,} transitions = {buffer_bytes / 2**20:.1f} MiB", flush=True)
+    try:
+        replay.check_fits(buffer_bytes, replay.device_free_bytes(device), "the replay buffer")
+    except ValueError as err:
+        raise UsageError(f"buffer_capacity={config.buffer_capacity}: {err}") from err
+
+    fns = make_train_fns(config)
+    epoch_fn = jax.jit(fns.epoch, donate_argnums=0)
+    evaluate_fn = jax.jit(fns.evaluate)
+    held_out = eval_keys(config.eval_episodes)
+    manager = checkpoint.CheckpointManager(run_dir / "checkpoints")
+
+    print("compiling the training step with XLA (a minute or two on a CPU)...", flush=True)
+    compile_start = time.time()
+    state = jax.jit(fns.init)(jax.random.PRNGKey(config.seed))
+    start_epoch = 0
+    if resume:
+        state, start_epoch, note = manager.restore_latest(state, config.checkpoint_buffer)
+        print(note, flush=True)
+    else:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        record = {
+            "config": config_record(config),
+            "config_file": extra.get("config_file"),
+            "versions": package_versions(),
+            "device": f"{device.platform} ({device.device_kind})",
+            "started": datetime.datetime.now().isoformat(timespec="seconds"),
+        }
+        _atomic_write(run_dir / CONFIG_FILE_NAME, json.dumps(record, indent=2))
+    logger = MetricsLogger(run_dir, resume=resume, start_epoch=start_epoch)
+
+    total_epochs = config.num_epochs
+    steps_per_epoch = config.num_envs * config.steps_per_epoch
+    eval_metrics: dict[str, float] = {}
+    loop_start, timed_steps = None, 0
+    for epoch in range(start_epoch, total_epochs):
+        tick = time.time()
+        state, metrics = epoch_fn(state)
+        metrics = {k: float(v) for k, v in metrics.items()}
+        now = time.time()
+        if loop_start is None:
+            print(f"compiled in {now - compile_start:.0f} s; training", flush=True)
+            loop_start = now
+        else:
+            timed_steps += steps_per_epoch
+        last = epoch + 1 == total_epochs
+        if last or (config.eval_every and (epoch + 1) % config.eval_every == 0):
+            eval_metrics = {
+                k: float(v)
+                for k, v in evaluate_fn(state.actor_params, state.normalizer, held_out).items()
+            }
+            metrics.update(eval_metrics)
+        if not all(map(_finite, metrics.values())):
+            bad = [k for k, v in metrics.items() if not _finite(v)]
+            latest = manager.latest_epoch()
+            raise RuntimeError(
+                f"training diverged at epoch {epoch + 1} (env step {int(state.env_steps):,}): "
+                f"non-finite {', '.join(bad)}; the last good checkpoint is "
+                f"{manager.directory / str(latest) if latest is not None else 'none'} "
+                "(left untouched)"
+            )
+        env_steps = int(state.env_steps)
+        rate = timed_steps / (now - loop_start) if timed_steps else steps_per_epoch / (now - tick)
+        metrics.update({"env_steps": env_steps, "grad_steps": int(state.grad_steps),
+                        "steps_per_s": rate, "wall_s": now - compile_start})
+        logger.log(epoch + 1, metrics)
+        eta = (total_epochs - epoch - 1) * steps_per_epoch / max(rate, 1e-9)
+        line = (f"[{epoch + 1:>4}/{total_epochs}] steps {env_steps:>10,} | {rate:>8,.0f} steps/s"
+                f" | return {metrics['episode_return']:8.2f} | success "
+                f"{metrics['episode_success']:5.1%}")
+        if "eval_success" in metrics:
+            line += f" | held-out {metrics['eval_success']:5.1%}"
+        print(line + f" | ETA {_format_duration(eta)}", flush=True)
+        if last or (config.checkpoint_every and (epoch + 1) % config.checkpoint_every == 0):
+            manager.save(epoch + 1, state, config.checkpoint_buffer)
+    logger.close()
+    from mjx_toolgym.export import export_policy
+
+    policy_path = export_policy(run_dir / "policy.npz", state.actor_params, state.normalizer,
+                                config)
+    summary = {**eval_metrics, "env_steps": int(state.env_steps),
+               "wall_s": time.time() - compile_start}
+    _atomic_write(run_dir / "final_eval.json", json.dumps(summary, indent=2))
+    print(
+        f"done: held-out success {eval_metrics.get('eval_success', float('nan')):.1%} on "
+        f"{config.eval_episodes} episodes (pos error {eval_metrics.get('eval_pos_error', 0) * 1000:.1f}"
+        f" mm, yaw error {eval_metrics.get('eval_yaw_error', 0) * 57.2958:.1f} deg) after "
+        f"{int(state.env_steps):,} env steps in {_format_duration(summary['wall_s'])}; "
+        f"run saved in {run_dir}, policy in {policy_path}",
+        flush=True,
+    )
+    return summary
+
+
+def _finite(value: float) -> bool:
+    return value == value and value not in (float("inf"), float("-inf"))
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def _enable_compile_cache(jax) -> None:
+    cache = os.environ.get(
+        "JAX_COMPILATION_CACHE_DIR", str(Path.home() / ".cache" / "mjx_toolgym" / "jax")
+    )
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """CLI entry point; returns the exit code."""
+    argv = sys.argv[1:] if argv is None else list(argv)
+    try:
+        config, run_dir, resume, extra = parse_args(argv)
+        run(config, run_dir, resume, extra)
+    except UsageError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    except RuntimeError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
