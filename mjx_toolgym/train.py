@@ -186,7 +186,7 @@ def check_run_dir(run_dir: Path, config: TrainConfig, resume: bool) -> None:
     current = config_record(config)
     # total_steps and the cadence settings may change on resume (train longer); the rest
     # defines the run and must match.
-    free = {"total_steps", "eval_every", "checkpoint_every", "checkpoint_buffer"}
+    free = {"total_steps", "eval_every", "checkpoint_every", "checkpoint_buffer", "time_limit_s"}
     for key, value in current.items():
         if key not in free and saved.get(key) != value:
             raise UsageError(
@@ -260,7 +260,8 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
             loop_start = now
         else:
             timed_steps += steps_per_epoch
-        last = epoch + 1 == total_epochs
+        out_of_time = bool(config.time_limit_s) and now - compile_start > config.time_limit_s
+        last = epoch + 1 == total_epochs or out_of_time
         if last or (config.eval_every and (epoch + 1) % config.eval_every == 0):
             eval_metrics = {
                 k: float(v)
@@ -290,6 +291,9 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
         print(line + f" | ETA {_format_duration(eta)}", flush=True)
         if last or (config.checkpoint_every and (epoch + 1) % config.checkpoint_every == 0):
             manager.save(epoch + 1, state, config.checkpoint_buffer)
+        if out_of_time:
+            print(f"time limit of {config.time_limit_s:.0f} s reached; stopping", flush=True)
+            break
     logger.close()
     from mjx_toolgym.export import export_policy
 

@@ -55,10 +55,11 @@ def test_noise_bounds_differ_across_envs_and_resets(rollout):
     # Resampled at every auto-reset: episodes end at steps 5, 10, 15, 20.
     done = np.asarray(history.done)
     assert done[EPISODE_LENGTH - 1].all()
+    # The state after the last step of an episode already holds the next episode's noise.
     for t in range(EPISODE_LENGTH - 1, NUM_STEPS - 1, EPISODE_LENGTH):
-        assert np.all(noise[t + 1] != noise[t]), f"noise not resampled after step {t}"
+        assert np.all(noise[t] != noise[t - 1]), f"noise not resampled at step {t}"
         # Within an episode the noise stays fixed.
-        assert np.all(noise[t + 1] == noise[t + EPISODE_LENGTH - 1])
+        assert np.all(noise[t] == noise[t + EPISODE_LENGTH - 1])
     # The transition keeps the true final observation; obs is already the next episode's.
     t = EPISODE_LENGTH - 1
     final_obs, new_obs = history.info["final_obs"][t], history.obs[t]

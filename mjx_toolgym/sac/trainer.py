@@ -58,6 +58,8 @@ class TrainConfig:
       checkpoint_buffer: include the replay buffer in checkpoints (exact resume).
       episode_length: control steps per episode (the task's truncation).
       noise_scale: multiplies the tool's observation-noise ranges.
+      time_limit_s: stop after the epoch that passes this wall time (0: no limit), then
+        evaluate, checkpoint and export as at a normal end (CLI only).
     """
 
     tool: str = "normal_wrench"
@@ -86,6 +88,7 @@ class TrainConfig:
     checkpoint_buffer: bool = False
     episode_length: int = 80
     noise_scale: float = 1.0
+    time_limit_s: float = 0.0
 
     @property
     def num_epochs(self) -> int:
@@ -151,6 +154,8 @@ def make_train_config(**overrides: Any) -> TrainConfig:
     if config.learning_starts > config.buffer_capacity:
         _fail("learning_starts", config.learning_starts,
               f"exceeds buffer_capacity={config.buffer_capacity}; lower it")
+    if config.time_limit_s < 0:
+        _fail("time_limit_s", config.time_limit_s, "must be >= 0 (0: no limit)")
     if not 0.0 <= config.noise_scale <= 10.0:
         _fail("noise_scale", config.noise_scale, "must be in [0, 10]")
     return config
