@@ -65,7 +65,7 @@ class TrainConfig:
     tool: str = "normal_wrench"
     anchor: bool = True
     num_envs: int = 32
-    total_steps: int = 64_000
+    total_steps: int = 48_000
     seed: int = 0
     batch_size: int = 256
     grad_steps_per_env_step: int = 8

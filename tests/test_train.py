@@ -1,0 +1,155 @@
+"""The trainer and the `python -m mjx_toolgym.train` CLI: compile once, pure train(), errors,
+kill and resume."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_toolgym.export import load_policy
+from mjx_toolgym.sac import trainer
+from mjx_toolgym.train import main
+
+TINY = dict(
+    num_envs=4, total_steps=4 * 5 * 4, steps_per_epoch=5, batch_size=16,
+    grad_steps_per_env_step=1, buffer_capacity=512, warmup_steps=20, learning_starts=20,
+    hidden=(16, 16), eval_episodes=4, eval_every=2, checkpoint_every=1, episode_length=10,
+)
+TINY_FLAGS = [
+    "--num-envs", "4", "--total-steps", "80", "--steps-per-epoch", "5", "--batch-size", "16",
+    "--grad-steps-per-env-step", "1", "--buffer-capacity", "512", "--warmup-steps", "20",
+    "--learning-starts", "20", "--hidden", "16", "16", "--eval-episodes", "4",
+    "--eval-every", "2", "--checkpoint-every", "1", "--episode-length", "10",
+]
+REPO = Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    config = trainer.make_train_config(**TINY)
+    return config, trainer.make_train_fns(config)
+
+
+def test_epoch_compiles_once(tiny):
+    config, fns = tiny
+    traces = []
+
+    def counted(state):
+        traces.append(1)
+        return fns.epoch(state)
+
+    epoch = jax.jit(counted, donate_argnums=0)
+    state = jax.jit(fns.init)(jax.random.PRNGKey(0))
+    for _ in range(3):
+        state, metrics = epoch(state)
+    assert len(traces) == 1
+    assert int(state.env_steps) == 3 * config.num_envs * config.steps_per_epoch
+    assert int(state.grad_steps) > 0  # learning started after the 20 warm-up transitions
+    assert all(bool(jnp.isfinite(v)) for v in metrics.values())
+
+
+def test_train_is_pure_and_vmaps_over_seeds(tiny):
+    config, _ = tiny
+    short = trainer.make_train_config(**{**TINY, "total_steps": 40})
+    run = jax.jit(jax.vmap(lambda key: trainer.train(key, short)[1]))
+    keys = jnp.stack([jax.random.PRNGKey(1), jax.random.PRNGKey(2), jax.random.PRNGKey(1)])
+    history = run(keys)
+    returns = np.asarray(history["critic_loss"])
+    assert returns.shape == (3, short.num_epochs)
+    np.testing.assert_array_equal(returns[0], returns[2])  # same seed, same run
+    assert not np.array_equal(returns[0], returns[1])
+    assert history["final_eval"]["eval_success"].shape == (3,)
+
+
+def test_eval_keys_are_fixed_and_held_out():
+    a, b = trainer.eval_keys(4), trainer.eval_keys(4)
+    np.testing.assert_array_equal(a, b)
+    train_key = jax.random.PRNGKey(0)
+    assert not any(np.array_equal(k, train_key) for k in np.asarray(a))
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--num-envs", "0"], "num_envs=0"),
+        (["--batch-size", "1024", "--buffer-capacity", "512"], "batch_size=1024"),
+        (["--tool", "hammer"], "tool='hammer'"),
+        (["--config", "no_such_config"], "no_such_config"),
+        (["--discount", "1.5"], "discount=1.5"),
+    ],
+)
+def test_bad_values_exit_2(tmp_path, capsys, flags, message):
+    assert main(flags + ["--run-dir", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "run").exists()
+
+
+def test_config_file_with_unknown_key(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('tool = "screwdriver"\nnum_envz = 3\n')
+    assert main(["--config", str(bad), "--run-dir", str(tmp_path / "run")]) == 2
+    assert "unknown key 'num_envz'" in capsys.readouterr().err
+
+
+def test_packaged_configs_load():
+    from mjx_toolgym.train import load_config_file
+
+    for name in ("paper", "gpu"):
+        trainer.make_train_config(**load_config_file(name))
+
+
+def _train_cmd(run_dir, *extra):
+    return [sys.executable, "-m", "mjx_toolgym.train", *TINY_FLAGS, "--run-dir", str(run_dir),
+            *extra]
+
+
+def _env():
+    env = dict(os.environ)
+    env.setdefault("JAX_COMPILATION_CACHE_DIR", str(REPO / ".jax_cache"))
+    return env
+
+
+def test_kill_and_resume_finishes(tmp_path):
+    run_dir = tmp_path / "run"
+    # Slow the tiny run down so it is still going when the first checkpoint lands.
+    proc = subprocess.Popen(_train_cmd(run_dir, "--total-steps", "400"), env=_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    checkpoints = run_dir / "checkpoints"
+    deadline = time.time() + 400
+    while time.time() < deadline and proc.poll() is None:
+        if checkpoints.exists() and any(p.name.isdigit() for p in checkpoints.iterdir()):
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, "the run ended before it could be killed:\n" + proc.stdout.read()
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    saved = json.loads((run_dir / "config.json").read_text())
+    # Without --resume the run dir is refused, and nothing in it changes.
+    before = (run_dir / "config.json").read_text()
+    again = subprocess.run(_train_cmd(run_dir), env=_env(), capture_output=True, text=True)
+    assert again.returncode == 2 and "--resume" in again.stderr
+    assert (run_dir / "config.json").read_text() == before
+    # Another tool's config in the same dir is refused even with --resume.
+    other = subprocess.run(_train_cmd(run_dir, "--tool", "screwdriver", "--resume"),
+                           env=_env(), capture_output=True, text=True)
+    assert other.returncode == 2 and "tool='screwdriver'" in other.stderr
+    resumed = subprocess.run(_train_cmd(run_dir, "--total-steps", "400", "--resume"),
+                             env=_env(), capture_output=True, text=True, timeout=600)
+    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+    assert "resumed from epoch" in resumed.stdout
+    assert "held-out success" in resumed.stdout
+    epochs = [json.loads(line)["epoch"] for line in
+              (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert epochs == list(range(1, 21))  # 400 steps / 20 per epoch, no gap, no repeat
+    assert saved["config"]["tool"] == "normal_wrench"
+    policy = load_policy(run_dir / "policy.npz", tool="normal_wrench", observation_size=15)
+    assert policy(np.zeros(15)).shape == (4,)
