@@ -37,7 +37,7 @@ def model_path(tool: str) -> Path:
     return models_dir() / tool_spec(tool).model_file
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _load_xml(path: str):
     import mujoco
 

@@ -54,7 +54,9 @@ class ClassicToolEnv(gym.Env):
     def sample_episode(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
         """Draws one episode's screw pose, start pose and noise from `rng`."""
         u = rng.random(obs_lib.NUM_EPISODE_UNIFORMS)
-        return obs_lib.episode_from_uniforms(np, u, self.tool_spec, self.config, self.tooltip_offset)
+        return obs_lib.episode_from_uniforms(
+            np, u, self.tool_spec, self.config, self.tooltip_offset
+        )
 
     def _observe(self) -> tuple[np.ndarray, float, dict[str, Any]]:
         ep = self._episode

@@ -118,7 +118,9 @@ class ToolEnv(Env):
             jnp, data.qpos, offset, info["screw_pos"], info["screw_yaw"], self.tool_spec
         )
         metrics = {
-            "success": obs_lib.is_success(jnp, pos_err, yaw_err, self.tool_spec).astype(jnp.float32),
+            "success": obs_lib.is_success(jnp, pos_err, yaw_err, self.tool_spec).astype(
+                jnp.float32
+            ),
             "pos_error": pos_err,
             "yaw_error": yaw_err,
             "nonfinite": jnp.zeros(()),
@@ -240,5 +242,3 @@ def random_rollout(env: Env, key: jax.Array, num_envs: int, num_steps: int):
         return state, state
 
     return jax.lax.scan(body, state, jax.random.split(action_key, num_steps))
-
-

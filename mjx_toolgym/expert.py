@@ -17,7 +17,8 @@ and moves toward it with a proportional step.
 from __future__ import annotations
 
 import math
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -113,7 +114,13 @@ def make_expert(
             tip_pos, tip_yaw = tip_pose[..., 0:3], _yaw_of(xp, tip_pose)
         screw_pose = observation[..., screw_part]
         return engage_action(
-            xp, tip_pos, tip_yaw, screw_pose[..., 0:3], _yaw_of(xp, screw_pose), spec, config,
+            xp,
+            tip_pos,
+            tip_yaw,
+            screw_pose[..., 0:3],
+            _yaw_of(xp, screw_pose),
+            spec,
+            config,
             yaw_bias,
         )
 

@@ -30,8 +30,10 @@ def _dense_layers(actor_params: Any) -> list[tuple[np.ndarray, np.ndarray]]:
     tree = actor_params["params"] if "params" in actor_params else actor_params
     mlp = tree["MLP_0"]
     names = sorted(mlp, key=lambda n: int(n.split("_")[-1]))
-    return [(np.asarray(mlp[n]["kernel"], np.float32), np.asarray(mlp[n]["bias"], np.float32))
-            for n in names]
+    return [
+        (np.asarray(mlp[n]["kernel"], np.float32), np.asarray(mlp[n]["bias"], np.float32))
+        for n in names
+    ]
 
 
 def _versions() -> dict[str, str]:
@@ -78,8 +80,9 @@ def export_policy(path: str | Path, actor_params: Any, normalizer: Any, config: 
             "output": "tanh(mean) of a tanh-Gaussian; the mean is the first half of the last layer",
         },
         "normalize_obs": bool(config.normalize_obs),
-        "train_config": {k: list(v) if isinstance(v, tuple) else v
-                         for k, v in dataclasses.asdict(config).items()},
+        "train_config": {
+            k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()
+        },
         "versions": _versions(),
     }
     arrays = {f"kernel_{i}": k for i, (k, _) in enumerate(layers)}
@@ -157,9 +160,7 @@ def load_policy(
             "python -m mjx_toolgym.export RUN_DIR"
         ) from err
     if metadata.get("format") != FORMAT:
-        raise PolicyFileError(
-            f"{path} has format {metadata.get('format')!r}; expected {FORMAT!r}"
-        )
+        raise PolicyFileError(f"{path} has format {metadata.get('format')!r}; expected {FORMAT!r}")
     if metadata.get("format_version") != FORMAT_VERSION:
         raise PolicyFileError(
             f"{path} has format version {metadata.get('format_version')!r}; this mjx_toolgym "

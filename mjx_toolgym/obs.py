@@ -153,8 +153,6 @@ def next_ctrl(xp: Any, qpos: Any, action: Any, config: TaskConfig) -> Any:
     The increment is taken from the measured pose, not the last target, so a blocked tool
     does not wind up: the push on it stays at most kp times one action step.
     """
-    scale = xp.asarray(
-        [config.action_scale_pos] * 3 + [config.action_scale_yaw], dtype=qpos.dtype
-    )
+    scale = xp.asarray([config.action_scale_pos] * 3 + [config.action_scale_yaw], dtype=qpos.dtype)
     target = qpos[..., 0:4] + scale * xp.clip(action, -1.0, 1.0)
     return xp.clip(target, xp.asarray(CTRL_LOW, qpos.dtype), xp.asarray(CTRL_HIGH, qpos.dtype))

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 TOOLS = ("normal_wrench", "pipe_wrench", "ratchet_wrench", "screwdriver")
 """Names of the four tasks, in the paper's order."""
@@ -161,9 +162,7 @@ def tool_spec(tool: str) -> ToolSpec:
       ValueError: `tool` is not one of `TOOLS`; the message lists the valid names.
     """
     if tool not in TOOL_SPECS:
-        raise ValueError(
-            f"tool={tool!r} is not a ToolGym task; choose one of: {', '.join(TOOLS)}"
-        )
+        raise ValueError(f"tool={tool!r} is not a ToolGym task; choose one of: {', '.join(TOOLS)}")
     return TOOL_SPECS[tool]
 
 

@@ -17,8 +17,9 @@ import platform
 import sys
 import time
 import tomllib
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from mjx_toolgym.sac.trainer import TrainConfig, make_train_config
 
@@ -32,7 +33,9 @@ class UsageError(ValueError):
 
 def default_run_dir(config: TrainConfig) -> Path:
     """runs/<tool>_<anchor|noanchor>_s<seed>."""
-    return Path("runs") / f"{config.tool}_{'anchor' if config.anchor else 'noanchor'}_s{config.seed}"
+    return (
+        Path("runs") / f"{config.tool}_{'anchor' if config.anchor else 'noanchor'}_s{config.seed}"
+    )
 
 
 def configs_dir() -> Path:
@@ -64,7 +67,8 @@ def load_config_file(path: str) -> dict[str, Any]:
     for key in values:
         if key not in known:
             raise UsageError(
-                f"--config={str(file)!r}: unknown key {key!r}; valid keys: {', '.join(sorted(known))}"
+                f"--config={str(file)!r}: unknown key {key!r}; "
+                f"valid keys: {', '.join(sorted(known))}"
             )
     return values
 
@@ -91,15 +95,25 @@ def build_parser(defaults: TrainConfig):
         help_text = docs.get(field.name, "")
         if isinstance(value, bool):
             parser.add_argument(
-                _flag(field.name), dest=field.name, action=argparse.BooleanOptionalAction,
-                default=value, help=help_text,
+                _flag(field.name),
+                dest=field.name,
+                action=argparse.BooleanOptionalAction,
+                default=value,
+                help=help_text,
             )
         elif isinstance(value, tuple):
-            parser.add_argument(_flag(field.name), dest=field.name, type=int, nargs="+",
-                                default=list(value), help=help_text)
+            parser.add_argument(
+                _flag(field.name),
+                dest=field.name,
+                type=int,
+                nargs="+",
+                default=list(value),
+                help=help_text,
+            )
         else:
-            parser.add_argument(_flag(field.name), dest=field.name, type=type(value),
-                                default=value, help=help_text)
+            parser.add_argument(
+                _flag(field.name), dest=field.name, type=type(value), default=value, help=help_text
+            )
     return parser
 
 
@@ -108,8 +122,12 @@ def _field_docs() -> dict[str, str]:
     lines = (TrainConfig.__doc__ or "").splitlines()
     for line in lines:
         stripped = line.strip()
-        if ":" in stripped and stripped.split(":")[0].isidentifier() and line.startswith(" " * 6) \
-                and not line.startswith(" " * 8):
+        if (
+            ":" in stripped
+            and stripped.split(":")[0].isidentifier()
+            and line.startswith(" " * 6)
+            and not line.startswith(" " * 8)
+        ):
             current, text = stripped.split(":", 1)
             docs[current] = text.strip()
         elif current and stripped and line.startswith(" " * 8):
@@ -144,8 +162,18 @@ def package_versions() -> dict[str, str]:
     """Versions of the packages a run depends on."""
     from importlib.metadata import PackageNotFoundError, version
 
-    names = ("mjx_toolgym", "jax", "jaxlib", "mujoco", "mujoco-mjx", "flax", "optax",
-             "orbax-checkpoint", "brax", "numpy")
+    names = (
+        "mjx_toolgym",
+        "jax",
+        "jaxlib",
+        "mujoco",
+        "mujoco-mjx",
+        "flax",
+        "optax",
+        "orbax-checkpoint",
+        "brax",
+        "numpy",
+    )
     found = {}
     for name in names:
         try:
@@ -157,7 +185,9 @@ def package_versions() -> dict[str, str]:
 
 
 def config_record(config: TrainConfig) -> dict[str, Any]:
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()}
+    return {
+        k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()
+    }
 
 
 def check_run_dir(run_dir: Path, config: TrainConfig, resume: bool) -> None:
@@ -214,8 +244,11 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
     check_run_dir(run_dir, config, resume)
     device = jax.devices()[0]
     buffer_bytes = replay.buffer_nbytes(config.buffer_capacity, 15, 4)
-    print(f"device: {device.platform} ({device.device_kind}); replay buffer "
-          f"{config.buffer_capacity:,} transitions = {buffer_bytes / 2**20:.1f} MiB", flush=True)
+    print(
+        f"device: {device.platform} ({device.device_kind}); replay buffer "
+        f"{config.buffer_capacity:,} transitions = {buffer_bytes / 2**20:.1f} MiB",
+        flush=True,
+    )
     try:
         replay.check_fits(buffer_bytes, replay.device_free_bytes(device), "the replay buffer")
     except ValueError as err:
@@ -279,13 +312,21 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
             )
         env_steps = int(state.env_steps)
         rate = timed_steps / (now - loop_start) if timed_steps else steps_per_epoch / (now - tick)
-        metrics.update({"env_steps": env_steps, "grad_steps": int(state.grad_steps),
-                        "steps_per_s": rate, "wall_s": now - compile_start})
+        metrics.update(
+            {
+                "env_steps": env_steps,
+                "grad_steps": int(state.grad_steps),
+                "steps_per_s": rate,
+                "wall_s": now - compile_start,
+            }
+        )
         logger.log(epoch + 1, metrics)
         eta = (total_epochs - epoch - 1) * steps_per_epoch / max(rate, 1e-9)
-        line = (f"[{epoch + 1:>4}/{total_epochs}] steps {env_steps:>10,} | {rate:>8,.0f} steps/s"
-                f" | return {metrics['episode_return']:8.2f} | success "
-                f"{metrics['episode_success']:5.1%}")
+        line = (
+            f"[{epoch + 1:>4}/{total_epochs}] steps {env_steps:>10,} | {rate:>8,.0f} steps/s"
+            f" | return {metrics['episode_return']:8.2f} | success "
+            f"{metrics['episode_success']:5.1%}"
+        )
         if "eval_success" in metrics:
             line += f" | held-out {metrics['eval_success']:5.1%}"
         print(line + f" | ETA {_format_duration(eta)}", flush=True)
@@ -297,15 +338,20 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
     logger.close()
     from mjx_toolgym.export import export_policy
 
-    policy_path = export_policy(run_dir / "policy.npz", state.actor_params, state.normalizer,
-                                config)
-    summary = {**eval_metrics, "env_steps": int(state.env_steps),
-               "wall_s": time.time() - compile_start}
+    policy_path = export_policy(
+        run_dir / "policy.npz", state.actor_params, state.normalizer, config
+    )
+    summary = {
+        **eval_metrics,
+        "env_steps": int(state.env_steps),
+        "wall_s": time.time() - compile_start,
+    }
     _atomic_write(run_dir / "final_eval.json", json.dumps(summary, indent=2))
     print(
         f"done: held-out success {eval_metrics.get('eval_success', float('nan')):.1%} on "
-        f"{config.eval_episodes} episodes (pos error {eval_metrics.get('eval_pos_error', 0) * 1000:.1f}"
-        f" mm, yaw error {eval_metrics.get('eval_yaw_error', 0) * 57.2958:.1f} deg) after "
+        f"{config.eval_episodes} episodes (pos error "
+        f"{eval_metrics.get('eval_pos_error', 0) * 1000:.1f} mm, yaw error "
+        f"{eval_metrics.get('eval_yaw_error', 0) * 57.2958:.1f} deg) after "
         f"{int(state.env_steps):,} env steps in {_format_duration(summary['wall_s'])}; "
         f"run saved in {run_dir}, policy in {policy_path}",
         flush=True,

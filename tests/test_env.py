@@ -87,20 +87,21 @@ def test_observation_layout_and_anchor():
     assert list(layout) == ["ee_pose", "tooltip_pose", "screw_pose"]
     ee = state.obs[layout["ee_pose"]]
     np.testing.assert_allclose(ee[:3], episode["qpos"][:3], atol=1e-6)
-    np.testing.assert_allclose(ee[3:], [np.cos(episode["qpos"][3]), np.sin(episode["qpos"][3])],
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        ee[3:], [np.cos(episode["qpos"][3]), np.sin(episode["qpos"][3])], atol=1e-6
+    )
     np.testing.assert_array_equal(blind.obs[layout["ee_pose"]], np.zeros(5))
     np.testing.assert_array_equal(blind.obs[5:], state.obs[5:])
     screw = state.obs[layout["screw_pose"]]
     np.testing.assert_allclose(screw[:3], episode["screw_pos"], atol=1e-6)
     # The observed tooltip is off the true one by the noise, rotated into the tool frame.
-    true_tip, true_yaw = obs_lib.tooltip_pose(np, np.asarray(episode["qpos"]),
-                                              env.tooltip_offset)
+    true_tip, true_yaw = obs_lib.tooltip_pose(np, np.asarray(episode["qpos"]), env.tooltip_offset)
     observed = state.obs[layout["tooltip_pose"]]
     offset_world = np.asarray(observed[:3]) - true_tip
     c, s = np.cos(true_yaw), np.sin(true_yaw)
-    in_tool = np.array([c * offset_world[0] + s * offset_world[1],
-                        -s * offset_world[0] + c * offset_world[1]])
+    in_tool = np.array(
+        [c * offset_world[0] + s * offset_world[1], -s * offset_world[0] + c * offset_world[1]]
+    )
     np.testing.assert_allclose(in_tool, episode["noise"][:2], atol=1e-6)
     assert env.mj_model is not None and env.mjx_model is not None
 

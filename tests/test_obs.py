@@ -15,16 +15,21 @@ def test_yaw_error_respects_symmetry(xp):
     deg = math.radians
     # Hex: 60 degrees apart is the same pose; 35 deg off is 25 deg off the next flat.
     assert float(obs_lib.yaw_error(xp, xp.asarray(deg(60.0)), 0.0, HEX_PERIOD)) == pytest.approx(
-        0.0, abs=1e-6)
+        0.0, abs=1e-6
+    )
     assert float(obs_lib.yaw_error(xp, xp.asarray(deg(35.0)), 0.0, HEX_PERIOD)) == pytest.approx(
-        deg(25.0), abs=1e-6)
+        deg(25.0), abs=1e-6
+    )
     assert float(obs_lib.yaw_error(xp, xp.asarray(deg(-10.0)), deg(50.0), HEX_PERIOD)) == (
-        pytest.approx(0.0, abs=1e-6))
+        pytest.approx(0.0, abs=1e-6)
+    )
     # Slot: 180 degrees apart is the same; 100 deg off is 80 off.
     assert float(obs_lib.yaw_error(xp, xp.asarray(deg(180.0)), 0.0, SLOT_PERIOD)) == (
-        pytest.approx(0.0, abs=1e-6))
+        pytest.approx(0.0, abs=1e-6)
+    )
     assert float(obs_lib.yaw_error(xp, xp.asarray(deg(100.0)), 0.0, SLOT_PERIOD)) == (
-        pytest.approx(deg(80.0), abs=1e-6))
+        pytest.approx(deg(80.0), abs=1e-6)
+    )
 
 
 @pytest.mark.parametrize("xp", [np, jnp])
@@ -59,9 +64,11 @@ def test_episode_uniforms_map_to_documented_ranges():
     offset = np.array([0.12, 0.0, -0.04])
     low = obs_lib.episode_from_uniforms(np, np.zeros(11), spec, config, offset)
     high = obs_lib.episode_from_uniforms(np, np.ones(11), spec, config, offset)
-    np.testing.assert_allclose(low["noise"], [spec.noise_box[0], spec.noise_box[1],
-                                              -spec.yaw_noise])
-    np.testing.assert_allclose(high["noise"], [spec.noise_box[2], spec.noise_box[3],
-                                               spec.yaw_noise])
+    np.testing.assert_allclose(
+        low["noise"], [spec.noise_box[0], spec.noise_box[1], -spec.yaw_noise]
+    )
+    np.testing.assert_allclose(
+        high["noise"], [spec.noise_box[2], spec.noise_box[3], spec.yaw_noise]
+    )
     np.testing.assert_allclose(low["screw_pos"], [-0.04, -0.04, 0.0])
     assert high["screw_yaw"] == pytest.approx(HEX_PERIOD / 2)

@@ -79,8 +79,9 @@ def replay_in_classic(tool, episodes, actions, qpos, success, count):
             _, _, _, _, info = classic.step(np.asarray(actions[t, i], np.float64))
             classic_success |= info["success"]
             c_tip, _ = obs_lib.tooltip_pose(np, classic.data.qpos, classic.tooltip_offset)
-            m_tip, _ = obs_lib.tooltip_pose(np, np.asarray(qpos[t, i], np.float64),
-                                            classic.tooltip_offset)
+            m_tip, _ = obs_lib.tooltip_pose(
+                np, np.asarray(qpos[t, i], np.float64), classic.tooltip_offset
+            )
             worst = max(worst, float(np.linalg.norm(c_tip - m_tip)))
         agree += classic_success == bool(mjx_success.any())
     return worst, agree

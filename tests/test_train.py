@@ -19,15 +19,48 @@ from mjx_toolgym.sac import trainer
 from mjx_toolgym.train import main
 
 TINY = dict(
-    num_envs=4, total_steps=4 * 5 * 4, steps_per_epoch=5, batch_size=16,
-    grad_steps_per_env_step=1, buffer_capacity=512, warmup_steps=20, learning_starts=20,
-    hidden=(16, 16), eval_episodes=4, eval_every=2, checkpoint_every=1, episode_length=10,
+    num_envs=4,
+    total_steps=4 * 5 * 4,
+    steps_per_epoch=5,
+    batch_size=16,
+    grad_steps_per_env_step=1,
+    buffer_capacity=512,
+    warmup_steps=20,
+    learning_starts=20,
+    hidden=(16, 16),
+    eval_episodes=4,
+    eval_every=2,
+    checkpoint_every=1,
+    episode_length=10,
 )
 TINY_FLAGS = [
-    "--num-envs", "4", "--total-steps", "80", "--steps-per-epoch", "5", "--batch-size", "16",
-    "--grad-steps-per-env-step", "1", "--buffer-capacity", "512", "--warmup-steps", "20",
-    "--learning-starts", "20", "--hidden", "16", "16", "--eval-episodes", "4",
-    "--eval-every", "2", "--checkpoint-every", "1", "--episode-length", "10",
+    "--num-envs",
+    "4",
+    "--total-steps",
+    "80",
+    "--steps-per-epoch",
+    "5",
+    "--batch-size",
+    "16",
+    "--grad-steps-per-env-step",
+    "1",
+    "--buffer-capacity",
+    "512",
+    "--warmup-steps",
+    "20",
+    "--learning-starts",
+    "20",
+    "--hidden",
+    "16",
+    "16",
+    "--eval-episodes",
+    "4",
+    "--eval-every",
+    "2",
+    "--checkpoint-every",
+    "1",
+    "--episode-length",
+    "10",
 ]
 REPO = Path(__file__).resolve().parent.parent
 
@@ -108,8 +141,15 @@ def test_packaged_configs_load():
 
 
 def _train_cmd(run_dir, *extra):
-    return [sys.executable, "-m", "mjx_toolgym.train", *TINY_FLAGS, "--run-dir", str(run_dir),
-            *extra]
+    return [
+        sys.executable,
+        "-m",
+        "mjx_toolgym.train",
+        *TINY_FLAGS,
+        "--run-dir",
+        str(run_dir),
+        *extra,
+    ]
 
 
 def _env():
@@ -121,8 +161,13 @@ def _env():
 def test_kill_and_resume_finishes(tmp_path):
     run_dir = tmp_path / "run"
     # Slow the tiny run down so it is still going when the first checkpoint lands.
-    proc = subprocess.Popen(_train_cmd(run_dir, "--total-steps", "400"), env=_env(),
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        _train_cmd(run_dir, "--total-steps", "400"),
+        env=_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     checkpoints = run_dir / "checkpoints"
     deadline = time.time() + 400
     while time.time() < deadline and proc.poll() is None:
@@ -139,16 +184,26 @@ def test_kill_and_resume_finishes(tmp_path):
     assert again.returncode == 2 and "--resume" in again.stderr
     assert (run_dir / "config.json").read_text() == before
     # Another tool's config in the same dir is refused even with --resume.
-    other = subprocess.run(_train_cmd(run_dir, "--tool", "screwdriver", "--resume"),
-                           env=_env(), capture_output=True, text=True)
+    other = subprocess.run(
+        _train_cmd(run_dir, "--tool", "screwdriver", "--resume"),
+        env=_env(),
+        capture_output=True,
+        text=True,
+    )
     assert other.returncode == 2 and "tool='screwdriver'" in other.stderr
-    resumed = subprocess.run(_train_cmd(run_dir, "--total-steps", "400", "--resume"),
-                             env=_env(), capture_output=True, text=True, timeout=600)
+    resumed = subprocess.run(
+        _train_cmd(run_dir, "--total-steps", "400", "--resume"),
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     assert "resumed from epoch" in resumed.stdout
     assert "held-out success" in resumed.stdout
-    epochs = [json.loads(line)["epoch"] for line in
-              (run_dir / "metrics.jsonl").read_text().splitlines()]
+    epochs = [
+        json.loads(line)["epoch"] for line in (run_dir / "metrics.jsonl").read_text().splitlines()
+    ]
     assert epochs == list(range(1, 21))  # 400 steps / 20 per epoch, no gap, no repeat
     assert saved["config"]["tool"] == "normal_wrench"
     policy = load_policy(run_dir / "policy.npz", tool="normal_wrench", observation_size=15)

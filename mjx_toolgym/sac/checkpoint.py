@@ -59,7 +59,9 @@ class CheckpointManager:
         self._manager.save(epoch, args=ocp.args.Composite(**items), force=True)
         self._manager.wait_until_finished()
 
-    def restore_latest(self, template: TrainState, with_buffer: bool) -> tuple[TrainState, int, str]:
+    def restore_latest(
+        self, template: TrainState, with_buffer: bool
+    ) -> tuple[TrainState, int, str]:
         """Restores the newest loadable checkpoint into the structure of `template`.
 
         Returns:
@@ -81,7 +83,8 @@ class CheckpointManager:
             except Exception as err:  # orbax raises many types for damaged files
                 warnings.warn(
                     f"checkpoint {self.directory / str(epoch)} failed to load ({err!s:.200}); "
-                    "trying the previous one", stacklevel=2
+                    "trying the previous one",
+                    stacklevel=2,
                 )
                 continue
             state = _refill(restored["state"], core).replace(replay=template.replay)

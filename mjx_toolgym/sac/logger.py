@@ -19,8 +19,11 @@ class MetricsLogger:
 
         self.path = Path(run_dir) / "metrics.jsonl"
         if resume and self.path.exists():
-            kept = [line for line in self.path.read_text().splitlines()
-                    if line.strip() and json.loads(line)["epoch"] <= start_epoch]
+            kept = [
+                line
+                for line in self.path.read_text().splitlines()
+                if line.strip() and json.loads(line)["epoch"] <= start_epoch
+            ]
             self.path.write_text("".join(line + "\n" for line in kept))
         self._file = self.path.open("a")
         self._writer = SummaryWriter(str(Path(run_dir) / "tb"), purge_step=start_epoch + 1)

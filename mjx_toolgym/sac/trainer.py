@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import flax.struct
 import jax
@@ -121,15 +122,26 @@ def make_train_config(**overrides: Any) -> TrainConfig:
     if config.tool not in TOOLS:
         _fail("tool", config.tool, f"choose one of {', '.join(TOOLS)}")
     positive = (
-        "num_envs", "total_steps", "batch_size", "buffer_capacity", "steps_per_epoch",
-        "eval_episodes", "episode_length",
+        "num_envs",
+        "total_steps",
+        "batch_size",
+        "buffer_capacity",
+        "steps_per_epoch",
+        "eval_episodes",
+        "episode_length",
     )
     for name in positive:
         value = getattr(config, name)
         if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
             _fail(name, value, "must be a positive integer")
-    for name in ("grad_steps_per_env_step", "warmup_steps", "learning_starts", "eval_every",
-                 "checkpoint_every", "seed"):
+    for name in (
+        "grad_steps_per_env_step",
+        "warmup_steps",
+        "learning_starts",
+        "eval_every",
+        "checkpoint_every",
+        "seed",
+    ):
         value = getattr(config, name)
         if not isinstance(value, int) or isinstance(value, bool) or value < 0:
             _fail(name, value, "must be a non-negative integer")
@@ -145,15 +157,24 @@ def make_train_config(**overrides: Any) -> TrainConfig:
     if not config.hidden or any(h <= 0 for h in config.hidden):
         _fail("hidden", config.hidden, "must be a non-empty list of positive layer sizes")
     if config.batch_size > config.buffer_capacity:
-        _fail("batch_size", config.batch_size,
-              f"is larger than buffer_capacity={config.buffer_capacity}; lower it or raise "
-              "buffer_capacity")
+        _fail(
+            "batch_size",
+            config.batch_size,
+            f"is larger than buffer_capacity={config.buffer_capacity}; lower it or raise "
+            "buffer_capacity",
+        )
     if config.num_envs > config.buffer_capacity:
-        _fail("num_envs", config.num_envs,
-              f"exceeds buffer_capacity={config.buffer_capacity}; raise buffer_capacity")
+        _fail(
+            "num_envs",
+            config.num_envs,
+            f"exceeds buffer_capacity={config.buffer_capacity}; raise buffer_capacity",
+        )
     if config.learning_starts > config.buffer_capacity:
-        _fail("learning_starts", config.learning_starts,
-              f"exceeds buffer_capacity={config.buffer_capacity}; lower it")
+        _fail(
+            "learning_starts",
+            config.learning_starts,
+            f"exceeds buffer_capacity={config.buffer_capacity}; lower it",
+        )
     if config.time_limit_s < 0:
         _fail("time_limit_s", config.time_limit_s, "must be >= 0 (0: no limit)")
     if not 0.0 <= config.noise_scale <= 10.0:
@@ -255,14 +276,20 @@ def make_train_fns(config: TrainConfig) -> TrainFns:
         (critic_loss, critic_aux), critic_grads = jax.value_and_grad(
             losses.critic_loss, has_aux=True
         )(
-            state.critic_params, state.target_critic_params, state.actor_params,
-            state.log_alpha, batch, critic_key, nets, config.discount,
+            state.critic_params,
+            state.target_critic_params,
+            state.actor_params,
+            state.log_alpha,
+            batch,
+            critic_key,
+            nets,
+            config.discount,
         )
         updates, critic_opt = critic_tx.update(critic_grads, state.critic_opt)
         critic_params = optax.apply_updates(state.critic_params, updates)
-        (actor_loss, actor_aux), actor_grads = jax.value_and_grad(
-            losses.actor_loss, has_aux=True
-        )(state.actor_params, critic_params, state.log_alpha, batch.obs, actor_key, nets)
+        (actor_loss, actor_aux), actor_grads = jax.value_and_grad(losses.actor_loss, has_aux=True)(
+            state.actor_params, critic_params, state.log_alpha, batch.obs, actor_key, nets
+        )
         updates, actor_opt = actor_tx.update(actor_grads, state.actor_opt)
         actor_params = optax.apply_updates(state.actor_params, updates)
         alpha_loss, alpha_grad = jax.value_and_grad(losses.alpha_loss)(
@@ -334,7 +361,8 @@ def make_train_fns(config: TrainConfig) -> TrainFns:
         )
         new_replay = replay.insert(state.replay, transition)
         normalizer = (
-            networks.update_normalizer(state.normalizer, obs) if config.normalize_obs
+            networks.update_normalizer(state.normalizer, obs)
+            if config.normalize_obs
             else state.normalizer
         )
         episode_return = state.episode_return + next_env_state.reward
@@ -368,8 +396,10 @@ def make_train_fns(config: TrainConfig) -> TrainFns:
             "nonfinite": jnp.sum(per_step["nonfinite"]),
             "reward": jnp.mean(per_step["reward"]),
             "alpha": jnp.exp(state.log_alpha),
-            **{k: jnp.mean(per_step[k]) for k in
-               ("critic_loss", "actor_loss", "alpha_loss", "q", "entropy")},
+            **{
+                k: jnp.mean(per_step[k])
+                for k in ("critic_loss", "actor_loss", "alpha_loss", "q", "entropy")
+            },
         }
         return state, metrics
 
@@ -382,9 +412,7 @@ def make_train_fns(config: TrainConfig) -> TrainFns:
             action = policy(actor_params, normalizer, state.obs)
             stepped = jax.vmap(bare_env.step)(state, action)
             state = jax.tree_util.tree_map(
-                lambda new, old: jnp.where(
-                    ended.reshape(-1, *([1] * (new.ndim - 1))), old, new
-                ),
+                lambda new, old: jnp.where(ended.reshape(-1, *([1] * (new.ndim - 1))), old, new),
                 stepped,
                 state,
             )
