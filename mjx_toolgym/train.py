@@ -216,13 +216,71 @@ def check_run_dir(run_dir: Path, config: TrainConfig, resume: bool) -> None:
     current = config_record(config)
     # total_steps and the cadence settings may change on resume (train longer); the rest
     # defines the run and must match.
-    free = {"total_steps", "eval_every", "checkpoint_every", "checkpoint_buffer", "time_limit_s"}
+    free = {
+        "total_steps",
+        "eval_every",
+        "checkpoint_every",
+        "checkpoint_buffer",
+        "time_limit_s",
+        "xla_deterministic",
+    }
     for key, value in current.items():
         if key not in free and saved.get(key) != value:
             raise UsageError(
                 f"--resume: {key}={value!r} differs from the saved run's {saved.get(key)!r} in "
                 f"{run_dir}; use the saved value or a new --run-dir"
             )
+
+
+def env_batch_nbytes(fns: Any, num_envs: int) -> int:
+    """Bytes of the vectorised env state (physics data, observations, info) of `num_envs`.
+
+    Measured from the shapes `reset` produces (no allocation). The epoch's scan keeps the
+    state it carries plus the step's temporaries, so the training step needs a small multiple
+    of this; `check_memory` counts it twice.
+    """
+    import jax
+
+    shapes = jax.eval_shape(jax.vmap(fns.env.reset), jax.ShapeDtypeStruct((num_envs, 2), "uint32"))
+    return sum(leaf.size * leaf.dtype.itemsize for leaf in jax.tree_util.tree_leaves(shapes))
+
+
+def check_memory(config: TrainConfig, fns: Any, device: Any) -> tuple[int, int]:
+    """Prints the replay buffer's and the env batch's device memory; refuses what cannot fit.
+
+    Returns:
+      (replay buffer bytes, env batch bytes).
+
+    Raises:
+      UsageError: together they exceed the device's free memory; the message gives both
+        numbers and what to lower.
+    """
+    from mjx_toolgym.sac import replay
+
+    obs_size, action_size = fns.env.observation_size, fns.env.action_size
+    buffer_bytes = replay.buffer_nbytes(config.buffer_capacity, obs_size, action_size)
+    env_bytes = env_batch_nbytes(fns, config.num_envs)
+    print(
+        f"device: {device.platform} ({device.device_kind}); replay buffer "
+        f"{config.buffer_capacity:,} transitions = {buffer_bytes / 2**20:.1f} MiB; env batch "
+        f"{config.num_envs:,} envs = {env_bytes / 2**20:.1f} MiB (x2 while stepping)",
+        flush=True,
+    )
+    free = replay.device_free_bytes(device)
+    try:
+        replay.check_fits(buffer_bytes, free, "the replay buffer")
+        replay.check_fits(
+            buffer_bytes + 2 * env_bytes,
+            free,
+            f"the replay buffer ({buffer_bytes / 2**30:.2f} GiB) with the env batch "
+            f"({2 * env_bytes / 2**30:.2f} GiB)",
+            "lower --buffer-capacity or --num-envs",
+        )
+    except ValueError as err:
+        raise UsageError(
+            f"buffer_capacity={config.buffer_capacity}, num_envs={config.num_envs}: {err}"
+        ) from err
+    return buffer_bytes, env_bytes
 
 
 def _format_duration(seconds: float) -> str:
@@ -234,27 +292,19 @@ def _format_duration(seconds: float) -> str:
 
 def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any]) -> dict[str, Any]:
     """Trains `config` into `run_dir`; returns the final held-out evaluation."""
+    if config.xla_deterministic:
+        _request_deterministic_ops()
     import jax
 
-    from mjx_toolgym.sac import checkpoint, replay
+    from mjx_toolgym.sac import checkpoint
     from mjx_toolgym.sac.logger import MetricsLogger
     from mjx_toolgym.sac.trainer import eval_keys, make_train_fns
 
     _enable_compile_cache(jax)
     check_run_dir(run_dir, config, resume)
     device = jax.devices()[0]
-    buffer_bytes = replay.buffer_nbytes(config.buffer_capacity, 15, 4)
-    print(
-        f"device: {device.platform} ({device.device_kind}); replay buffer "
-        f"{config.buffer_capacity:,} transitions = {buffer_bytes / 2**20:.1f} MiB",
-        flush=True,
-    )
-    try:
-        replay.check_fits(buffer_bytes, replay.device_free_bytes(device), "the replay buffer")
-    except ValueError as err:
-        raise UsageError(f"buffer_capacity={config.buffer_capacity}: {err}") from err
-
     fns = make_train_fns(config)
+    check_memory(config, fns, device)
     epoch_fn = jax.jit(fns.epoch, donate_argnums=0)
     evaluate_fn = jax.jit(fns.evaluate)
     held_out = eval_keys(config.eval_episodes)
@@ -265,7 +315,10 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
     state = jax.jit(fns.init)(jax.random.PRNGKey(config.seed))
     start_epoch = 0
     if resume:
-        state, start_epoch, note = manager.restore_latest(state, config.checkpoint_buffer)
+        try:
+            state, start_epoch, note = manager.restore_latest(state, config.checkpoint_buffer)
+        except ValueError as err:
+            raise UsageError(f"--resume: {err}") from err
         print(note, flush=True)
     else:
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -301,11 +354,12 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
                 for k, v in evaluate_fn(state.actor_params, state.normalizer, held_out).items()
             }
             metrics.update(eval_metrics)
-        if not all(map(_finite, metrics.values())):
-            bad = [k for k, v in metrics.items() if not _finite(v)]
+        if not all(map(_finite, metrics.values())) or not metrics["params_finite"]:
+            bad = [k for k, v in metrics.items() if not _finite(v)] or ["parameters"]
             latest = manager.latest_epoch()
             raise RuntimeError(
-                f"training diverged at epoch {epoch + 1} (env step {int(state.env_steps):,}): "
+                f"training diverged at epoch {epoch + 1} (env steps up to "
+                f"{int(state.env_steps):,}, gradient steps up to {int(state.grad_steps):,}): "
                 f"non-finite {', '.join(bad)}; the last good checkpoint is "
                 f"{manager.directory / str(latest) if latest is not None else 'none'} "
                 "(left untouched)"
@@ -322,10 +376,16 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
         )
         logger.log(epoch + 1, metrics)
         eta = (total_epochs - epoch - 1) * steps_per_epoch / max(rate, 1e-9)
+        if metrics["episodes"]:
+            episode_part = (
+                f"return {metrics['episode_return']:8.2f} | success "
+                f"{metrics['episode_success']:5.1%}"
+            )
+        else:  # no episode ended in this epoch: nothing to average
+            episode_part = "return       -- | success    --"
         line = (
             f"[{epoch + 1:>4}/{total_epochs}] steps {env_steps:>10,} | {rate:>8,.0f} steps/s"
-            f" | return {metrics['episode_return']:8.2f} | success "
-            f"{metrics['episode_success']:5.1%}"
+            f" | {episode_part}"
         )
         if "eval_success" in metrics:
             line += f" | held-out {metrics['eval_success']:5.1%}"
@@ -367,6 +427,24 @@ def _atomic_write(path: Path, text: str) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(text)
     os.replace(tmp, path)
+
+
+def _request_deterministic_ops() -> None:
+    """Asks XLA for deterministic GPU kernels (no-op on the CPU, which is deterministic).
+
+    XLA reads XLA_FLAGS when the backend starts, so this must run before jax's first use in
+    the process; if the backend is already up, a warning says the flag could not apply.
+    """
+    flag = "--xla_gpu_deterministic_ops=true"
+    if flag not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + flag).strip()
+    jax_module = sys.modules.get("jax")
+    if jax_module is not None and jax_module._src.xla_bridge.backends_are_initialized():
+        print(
+            "warning: xla_deterministic requested after JAX started; it applies to new "
+            "processes only",
+            file=sys.stderr,
+        )
 
 
 def _enable_compile_cache(jax) -> None:

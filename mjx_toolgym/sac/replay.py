@@ -133,13 +133,16 @@ def sample(state: ReplayState, key: jax.Array, batch_size: int) -> Transition:
     return jax.tree.map(lambda rows: rows[idx], state.data)
 
 
-def check_fits(nbytes: int, free_bytes: int, what: str) -> None:
+def check_fits(
+    nbytes: int, free_bytes: int, what: str, fix: str = "lower --buffer-capacity"
+) -> None:
     """Fails early, with a hint, when an allocation would not fit in memory.
 
     Args:
       nbytes: bytes the allocation needs.
       free_bytes: bytes available (e.g. from `device_free_bytes`).
       what: the allocation's name, for the message.
+      fix: what the user can change, for the message.
 
     Raises:
       ValueError: `nbytes > free_bytes`.
@@ -147,7 +150,7 @@ def check_fits(nbytes: int, free_bytes: int, what: str) -> None:
     if nbytes > free_bytes:
         raise ValueError(
             f"{what} needs {nbytes / 2**30:.2f} GiB but only {free_bytes / 2**30:.2f} GiB free "
-            "on the device; lower --buffer-capacity"
+            f"on the device; {fix}"
         )
 
 

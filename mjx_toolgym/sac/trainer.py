@@ -61,6 +61,8 @@ class TrainConfig:
       noise_scale: multiplies the tool's observation-noise ranges.
       time_limit_s: stop after the epoch that passes this wall time (0: no limit), then
         evaluate, checkpoint and export as at a normal end (CLI only).
+      xla_deterministic: ask XLA for deterministic GPU kernels (bit-identical GPU reruns;
+        slower, see docs/RELIABILITY.md; the CPU is deterministic without it) (CLI only).
     """
 
     tool: str = "normal_wrench"
@@ -90,6 +92,7 @@ class TrainConfig:
     episode_length: int = 80
     noise_scale: float = 1.0
     time_limit_s: float = 0.0
+    xla_deterministic: bool = False
 
     @property
     def num_epochs(self) -> int:
@@ -211,6 +214,12 @@ class TrainFns:
     evaluate: Callable = flax.struct.field(pytree_node=False)
     policy: Callable = flax.struct.field(pytree_node=False)
     env: Any = flax.struct.field(pytree_node=False)
+
+
+def _all_finite(tree: Any) -> jax.Array:
+    """True where every leaf of `tree` is finite."""
+    leaves = [jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(tree)]
+    return jnp.all(jnp.stack(leaves))
 
 
 def eval_keys(count: int) -> jax.Array:
@@ -396,6 +405,14 @@ def make_train_fns(config: TrainConfig) -> TrainFns:
             "nonfinite": jnp.sum(per_step["nonfinite"]),
             "reward": jnp.mean(per_step["reward"]),
             "alpha": jnp.exp(state.log_alpha),
+            "params_finite": _all_finite(
+                (
+                    state.actor_params,
+                    state.critic_params,
+                    state.target_critic_params,
+                    state.log_alpha,
+                )
+            ).astype(jnp.float32),
             **{
                 k: jnp.mean(per_step[k])
                 for k in ("critic_loss", "actor_loss", "alpha_loss", "q", "entropy")

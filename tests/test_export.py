@@ -1,0 +1,134 @@
+"""Exported policies: numpy matches the JAX actor, runs without jax, refuses the wrong file."""
+
+import json
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_toolgym import TOOLS
+from mjx_toolgym.export import FORMAT_VERSION, PolicyFileError, export_policy, load_policy
+from mjx_toolgym.export import main as export_main
+from mjx_toolgym.sac import networks, trainer
+
+
+def _trained_like(tool, seed, anchor=True, hidden=(64, 64)):
+    """Random actor params and a normaliser fitted to random observations (no training)."""
+    config = trainer.make_train_config(tool=tool, anchor=anchor, hidden=hidden, seed=seed)
+    nets = networks.make_networks(15, 4, config.hidden)
+    actor_params, _ = networks.init_params(nets, jax.random.PRNGKey(seed), 15, 4)
+    rng = np.random.default_rng(seed)
+    norm = networks.init_normalizer(15)
+    norm = networks.update_normalizer(
+        norm, jnp.asarray(rng.normal(0.1, 0.05, (64, 15)), jnp.float32)
+    )
+    return config, nets, actor_params, norm
+
+
+@pytest.mark.parametrize("tool", TOOLS)
+def test_numpy_policy_matches_the_jax_actor(tool, tmp_path):
+    config, nets, actor_params, norm = _trained_like(tool, seed=TOOLS.index(tool))
+    path = export_policy(tmp_path / "policy.npz", actor_params, norm, config)
+    policy = load_policy(path, tool=tool, observation_size=15)
+    obs = np.random.default_rng(7).normal(0.1, 0.1, (256, 15)).astype(np.float32)
+    expected = networks.deterministic_action(
+        actor_params, nets.actor, networks.normalize(norm, jnp.asarray(obs))
+    )
+    np.testing.assert_allclose(policy(obs), np.asarray(expected), atol=1e-5)
+    np.testing.assert_allclose(policy(obs[3]), np.asarray(expected[3]), atol=1e-5)
+    assert (policy.tool, policy.anchor, policy.observation_size, policy.action_size) == (
+        tool,
+        True,
+        15,
+        4,
+    )
+    meta = policy.metadata
+    assert meta["architecture"]["hidden"] == [64, 64]
+    assert meta["obs_layout"]["ee_pose"] == [0, 5] and meta["action_scale"]["pos_m"] > 0
+    assert "jax" in meta["versions"] and meta["format_version"] == FORMAT_VERSION
+
+
+def test_policy_runs_with_jax_unimportable(tmp_path):
+    config, _, actor_params, norm = _trained_like("screwdriver", seed=11, anchor=False)
+    path = export_policy(tmp_path / "policy.npz", actor_params, norm, config)
+    expected = load_policy(path)(np.full(15, 0.05))
+    script = (
+        "import sys, numpy as np\n"
+        "sys.modules['jax'] = None  # any 'import jax' now raises ImportError\n"
+        "sys.modules['mujoco'] = None\n"
+        "from mjx_toolgym import load_policy\n"
+        f"p = load_policy({str(path)!r})\n"
+        "assert p.tool == 'screwdriver' and p.anchor is False\n"
+        "print(p(np.full(15, 0.05)).tolist(), p(np.zeros((3, 15))).shape)\n"
+        "assert 'jax' not in {m.split('.')[0] for m, v in sys.modules.items() if v}\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    values, shape = done.stdout.strip().rsplit(" (", 1)
+    np.testing.assert_allclose(json.loads(values), expected, atol=1e-7)
+    assert shape == "3, 4)"
+
+
+def _rewrite_metadata(path, out, **changes):
+    with np.load(path) as data:
+        arrays = {k: data[k] for k in data.files}
+    meta = json.loads(arrays["metadata"].tobytes().decode())
+    meta.update(changes)
+    arrays["metadata"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    np.savez(out, **arrays)
+    return out
+
+
+def test_wrong_files_are_refused_with_the_reason(tmp_path):
+    config, _, actor_params, norm = _trained_like("normal_wrench", seed=2)
+    path = export_policy(tmp_path / "policy.npz", actor_params, norm, config)
+    with pytest.raises(PolicyFileError, match="for tool 'normal_wrench'; expected 'pipe_wrench'"):
+        load_policy(path, tool="pipe_wrench")
+    with pytest.raises(PolicyFileError, match="size 15; expected 21"):
+        load_policy(path, observation_size=21)
+    with pytest.raises(PolicyFileError, match="does not exist"):
+        load_policy(tmp_path / "missing.npz")
+    old = _rewrite_metadata(path, tmp_path / "old.npz", format_version=FORMAT_VERSION + 1)
+    with pytest.raises(PolicyFileError, match="format version"):
+        load_policy(old)
+    other = _rewrite_metadata(path, tmp_path / "other.npz", format="sb3.zip")
+    with pytest.raises(PolicyFileError, match="format 'sb3.zip'"):
+        load_policy(other)
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"not a zip")
+    with pytest.raises(PolicyFileError, match="not an mjx_toolgym policy file"):
+        load_policy(junk)
+    with pytest.raises(PolicyFileError, match="observation has size 3"):
+        load_policy(path)(np.zeros(3))
+
+
+def test_export_cli_writes_the_checkpointed_actor(tmp_path, capsys):
+    from mjx_toolgym.sac.checkpoint import CheckpointManager
+    from mjx_toolgym.train import config_record
+
+    config = trainer.make_train_config(
+        num_envs=2,
+        hidden=(16, 16),
+        buffer_capacity=64,
+        batch_size=8,
+        learning_starts=8,
+        warmup_steps=8,
+    )
+    state = jax.jit(trainer.make_train_fns(config).init)(jax.random.PRNGKey(4))
+    run_dir = tmp_path / "run"
+    CheckpointManager(run_dir / "checkpoints").save(1, state, with_buffer=False)
+    (run_dir / "config.json").write_text(json.dumps({"config": config_record(config)}))
+    assert export_main([str(run_dir)]) == 0
+    policy = load_policy(run_dir / "policy.npz", tool="normal_wrench")
+    obs = np.linspace(-1, 1, 15, dtype=np.float32)
+    expected = networks.deterministic_action(
+        state.actor_params,
+        networks.make_networks(15, 4, (16, 16)).actor,
+        networks.normalize(state.normalizer, jnp.asarray(obs)),
+    )
+    np.testing.assert_allclose(policy(obs), np.asarray(expected), atol=1e-5)
+    assert export_main([str(tmp_path / "nothing")]) == 2
+    assert "holds no training run" in capsys.readouterr().err

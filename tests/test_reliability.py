@@ -1,0 +1,233 @@
+"""Reliability: exact resume, determinism, the NaN guards, corrupt checkpoints, bad input."""
+
+import json
+import random
+import signal
+import subprocess
+import sys
+import time
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_train import REPO, TINY, _env, _train_cmd
+
+from mjx_toolgym.sac import trainer
+from mjx_toolgym.sac.checkpoint import CheckpointManager
+from mjx_toolgym.train import main
+
+# Timing fields differ between runs by nature; everything else in a metrics row must not.
+TIMING_KEYS = {"steps_per_s", "wall_s"}
+
+
+def _metrics(run_dir):
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    return [{k: v for k, v in row.items() if k not in TIMING_KEYS} for row in rows]
+
+
+def _policy_arrays(run_dir):
+    with np.load(run_dir / "policy.npz") as data:
+        return {k: data[k] for k in data.files if k != "metadata"}
+
+
+def _run(run_dir, *extra):
+    done = subprocess.run(
+        _train_cmd(run_dir, *extra), env=_env(), capture_output=True, text=True, timeout=900
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    return done
+
+
+@pytest.fixture(scope="module")
+def reference_run(tmp_path_factory):
+    """One uninterrupted tiny run with the replay buffer in its checkpoints."""
+    run_dir = tmp_path_factory.mktemp("reference") / "run"
+    _run(run_dir, "--total-steps", "200", "--checkpoint-buffer")
+    return run_dir
+
+
+def test_same_seed_same_metrics(reference_run, tmp_path):
+    again = tmp_path / "again"
+    _run(again, "--total-steps", "200", "--checkpoint-buffer")
+    assert _metrics(again) == _metrics(reference_run)
+    for name, array in _policy_arrays(reference_run).items():
+        np.testing.assert_array_equal(_policy_arrays(again)[name], array)
+
+
+def test_killed_run_resumes_bit_exact_with_its_buffer(reference_run, tmp_path):
+    run_dir = tmp_path / "killed"
+    proc = subprocess.Popen(
+        _train_cmd(run_dir, "--total-steps", "200", "--checkpoint-buffer"),
+        env=_env(),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    checkpoints = run_dir / "checkpoints"
+    deadline = time.time() + 600
+    while time.time() < deadline and proc.poll() is None:
+        if checkpoints.exists() and any(p.name.isdigit() for p in checkpoints.iterdir()):
+            break
+        time.sleep(0.1)
+    time.sleep(random.uniform(0.0, 0.5))  # a random point after the first checkpoint
+    if proc.poll() is not None:
+        pytest.skip("the tiny run finished before it could be killed (machine too fast)")
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    resumed = _run(run_dir, "--total-steps", "200", "--checkpoint-buffer", "--resume")
+    assert "with its replay buffer" in resumed.stdout
+    assert _metrics(run_dir) == _metrics(reference_run)
+    for name, array in _policy_arrays(reference_run).items():
+        np.testing.assert_array_equal(_policy_arrays(run_dir)[name], array)
+
+
+@pytest.fixture(scope="module")
+def tiny_fns():
+    config = trainer.make_train_config(**TINY)
+    fns = trainer.make_train_fns(config)
+    return config, fns, jax.jit(fns.init), jax.jit(fns.epoch)
+
+
+def test_nonfinite_physics_never_reaches_the_learner(tiny_fns):
+    config, _, init, epoch = tiny_fns
+    state = init(jax.random.PRNGKey(3))
+    # Epoch 1 fills the buffer past learning_starts, so epoch 2 takes gradient steps.
+    state, _ = epoch(state)
+    data = state.env_state.pipeline_state
+    poisoned = data.qvel.at[0].set(jnp.full((4,), 1e30))
+    state = state.replace(
+        env_state=state.env_state.replace(pipeline_state=data.replace(qvel=poisoned))
+    )
+    state, metrics = epoch(state)
+    assert float(metrics["nonfinite"]) >= 1  # counted
+    assert all(bool(jnp.isfinite(v)) for v in metrics.values())  # losses and Q finite
+    for leaf in jax.tree_util.tree_leaves(state.replay):
+        assert bool(jnp.all(jnp.isfinite(leaf)))
+    for leaf in jax.tree_util.tree_leaves((state.actor_params, state.critic_params)):
+        assert bool(jnp.all(jnp.isfinite(leaf)))
+    assert bool(jnp.all(jnp.isfinite(state.env_state.obs)))  # the env was reset
+
+
+def test_corrupt_checkpoint_falls_back_to_the_previous(tiny_fns, tmp_path):
+    _, _, init, epoch = tiny_fns
+    manager = CheckpointManager(tmp_path / "checkpoints")
+    state = init(jax.random.PRNGKey(5))
+    state, _ = epoch(state)
+    manager.save(1, state, with_buffer=False)
+    good_key = np.asarray(state.key)
+    state, _ = epoch(state)
+    manager.save(2, state, with_buffer=False)
+    for file in (tmp_path / "checkpoints" / "2").rglob("*"):
+        if file.is_file():
+            file.write_bytes(b"garbage")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        restored, epoch_number, note = manager.restore_latest(init(jax.random.PRNGKey(0)), False)
+    assert epoch_number == 1 and "epoch 1" in note and "starts empty" in note
+    assert any("failed to load" in str(w.message) for w in caught)
+    np.testing.assert_array_equal(np.asarray(restored.key), good_key)
+
+
+def test_learner_blow_up_stops_and_keeps_the_last_checkpoint(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    # A learning rate of 1e30 sends the critics' weights to inf within two gradient steps;
+    # learning starts in epoch 2, after epoch 1's checkpoint.
+    flags = ["--critic-lr", "1e30", "--learning-starts", "40", "--warmup-steps", "40"]
+    code = main(_train_cmd(run_dir, "--total-steps", "200", *flags)[3:])
+    err = capsys.readouterr().err.strip()
+    assert code == 1, err
+    assert "training diverged at epoch" in err and "checkpoints/" in err and "untouched" in err
+    diverged = int(err.split("diverged at epoch ")[1].split()[0])
+    saved = sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit())
+    assert saved and max(saved) < diverged  # the bad state was never written
+    assert not (run_dir / "policy.npz").exists()
+    state, _, _ = CheckpointManager(run_dir / "checkpoints").restore_latest(
+        jax.jit(trainer.make_train_fns(trainer.make_train_config(**TINY)).init)(
+            jax.random.PRNGKey(0)
+        ),
+        False,
+    )
+    for leaf in jax.tree_util.tree_leaves(state.critic_params):
+        assert bool(jnp.all(jnp.isfinite(leaf)))
+
+
+def test_resume_without_checkpoints_is_a_usage_error(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "config.json").write_text(
+        json.dumps({"config": {**trainer.TrainConfig().__dict__, "hidden": [256, 256]}})
+    )
+    assert main(["--run-dir", str(run_dir), "--resume"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "no checkpoint" in err and len(err.splitlines()) == 1
+
+
+def test_memory_check_refuses_with_the_numbers(monkeypatch, capsys, tmp_path):
+    from mjx_toolgym.sac import replay
+
+    monkeypatch.setattr(replay, "device_free_bytes", lambda device=None: 10 * 2**20)
+    flags = ["--buffer-capacity", "100000", "--run-dir", str(tmp_path / "run")]
+    assert main(flags) == 2
+    captured = capsys.readouterr()
+    assert "replay buffer 100,000 transitions" in captured.out and "env batch" in captured.out
+    assert "GiB free" in captured.err and "buffer_capacity=100000" in captured.err
+    assert not (tmp_path / "run").exists()
+
+
+def test_broken_model_file_names_the_file(tmp_path):
+    from mjx_toolgym import make_env
+
+    bad = tmp_path / "broken.xml"
+    bad.write_text("<mujoco><worldbody><body></mujoco>")
+    with pytest.raises(ValueError, match="broken.xml failed to load"):
+        make_env("normal_wrench", model_path=str(bad))
+
+
+@pytest.mark.slow
+def test_wheel_installs_and_runs_outside_the_repo(tmp_path):
+    wheels = tmp_path / "wheels"
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-w",
+            str(wheels),
+            str(REPO),
+        ],
+        check=True,
+        capture_output=True,
+    )
+    (wheel,) = wheels.glob("mjx_toolgym-*.whl")
+    venv = tmp_path / "venv"
+    # The fresh venv sees the test venv's dependencies but not its (editable) mjx_toolgym.
+    subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)], check=True)
+    python = venv / "bin" / "python"
+    subprocess.run(
+        [str(python), "-m", "pip", "install", "--no-deps", "--force-reinstall", str(wheel)],
+        check=True,
+        capture_output=True,
+    )
+    script = (
+        "import pathlib, jax, mjx_toolgym\n"
+        "from mjx_toolgym.train import configs_dir\n"
+        "here = pathlib.Path(mjx_toolgym.__file__).resolve()\n"
+        f"assert str(here).startswith({str(venv.resolve())!r}), here\n"
+        "assert (configs_dir() / 'gpu.toml').is_file()\n"
+        "for tool in mjx_toolgym.TOOLS:\n"
+        "    env = mjx_toolgym.make_env(tool)\n"
+        "    s = env.step(env.reset(jax.random.PRNGKey(0)), jax.numpy.zeros(4))\n"
+        "    assert bool(jax.numpy.all(jax.numpy.isfinite(s.obs)))\n"
+        "    c = mjx_toolgym.make_classic_env(tool)\n"
+        "    c.reset(seed=0); c.step(c.action_space.sample())\n"
+        "print('ok', here)\n"
+    )
+    done = subprocess.run(
+        [str(python), "-c", script], cwd=tmp_path, capture_output=True, text=True, timeout=900
+    )
+    assert done.returncode == 0 and "ok" in done.stdout, done.stdout + done.stderr
