@@ -223,6 +223,7 @@ def check_run_dir(run_dir: Path, config: TrainConfig, resume: bool) -> None:
         "checkpoint_buffer",
         "time_limit_s",
         "xla_deterministic",
+        "devices",
     }
     for key, value in current.items():
         if key not in free and saved.get(key) != value:
@@ -245,8 +246,12 @@ def env_batch_nbytes(fns: Any, num_envs: int) -> int:
     return sum(leaf.size * leaf.dtype.itemsize for leaf in jax.tree_util.tree_leaves(shapes))
 
 
-def check_memory(config: TrainConfig, fns: Any, device: Any) -> tuple[int, int]:
+def check_memory(
+    config: TrainConfig, fns: Any, device: Any, num_devices: int = 1
+) -> tuple[int, int]:
     """Prints the replay buffer's and the env batch's device memory; refuses what cannot fit.
+
+    Both are split evenly over `num_devices` (data parallel), so each device holds 1/N.
 
     Returns:
       (replay buffer bytes, env batch bytes).
@@ -261,12 +266,12 @@ def check_memory(config: TrainConfig, fns: Any, device: Any) -> tuple[int, int]:
     buffer_bytes = replay.buffer_nbytes(config.buffer_capacity, obs_size, action_size)
     env_bytes = env_batch_nbytes(fns, config.num_envs)
     print(
-        f"device: {device.platform} ({device.device_kind}); replay buffer "
+        f"devices: {num_devices} x {device.platform} ({device.device_kind}); replay buffer "
         f"{config.buffer_capacity:,} transitions = {buffer_bytes / 2**20:.1f} MiB; env batch "
         f"{config.num_envs:,} envs = {env_bytes / 2**20:.1f} MiB (x2 while stepping)",
         flush=True,
     )
-    free = replay.device_free_bytes(device)
+    free = replay.device_free_bytes(device) * num_devices
     try:
         replay.check_fits(buffer_bytes, free, "the replay buffer")
         replay.check_fits(
@@ -302,23 +307,35 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
 
     _enable_compile_cache(jax)
     check_run_dir(run_dir, config, resume)
+    from mjx_toolgym.sac import parallel
+
+    parallel.maybe_initialize_distributed()
+    try:
+        mesh = parallel.make_mesh(config.devices)
+        parallel.check_divisible(config, mesh.size)
+    except ValueError as err:
+        raise UsageError(str(err)) from err
     device = jax.devices()[0]
-    fns = make_train_fns(config)
-    check_memory(config, fns, device)
-    epoch_fn = jax.jit(fns.epoch, donate_argnums=0)
+    fns = make_train_fns(config, mesh)
+    check_memory(config, fns, device, mesh.size)
+    shardings = parallel.state_shardings(jax.eval_shape(fns.init, jax.random.PRNGKey(0)), mesh)
+    epoch_fn = jax.jit(
+        fns.epoch, in_shardings=(shardings,), out_shardings=(shardings, None), donate_argnums=0
+    )
     evaluate_fn = jax.jit(fns.evaluate)
     held_out = eval_keys(config.eval_episodes)
     manager = checkpoint.CheckpointManager(run_dir / "checkpoints")
 
     print("compiling the training step with XLA (a minute or two on a CPU)...", flush=True)
     compile_start = time.time()
-    state = jax.jit(fns.init)(jax.random.PRNGKey(config.seed))
+    state = jax.jit(fns.init, out_shardings=shardings)(jax.random.PRNGKey(config.seed))
     start_epoch = 0
     if resume:
         try:
             state, start_epoch, note = manager.restore_latest(state, config.checkpoint_buffer)
         except ValueError as err:
             raise UsageError(f"--resume: {err}") from err
+        state = jax.device_put(state, shardings)
         print(note, flush=True)
     else:
         run_dir.mkdir(parents=True, exist_ok=True)

@@ -61,6 +61,8 @@ class TrainConfig:
       noise_scale: multiplies the tool's observation-noise ranges.
       time_limit_s: stop after the epoch that passes this wall time (0: no limit), then
         evaluate, checkpoint and export as at a normal end (CLI only).
+      devices: train data-parallel over this many local devices (0: all); num_envs,
+        batch_size and buffer_capacity must divide by it (CLI; `train()` runs on one).
       xla_deterministic: ask XLA for deterministic GPU kernels (bit-identical GPU reruns;
         slower, see docs/RELIABILITY.md; the CPU is deterministic without it) (CLI only).
     """
@@ -92,6 +94,7 @@ class TrainConfig:
     episode_length: int = 80
     noise_scale: float = 1.0
     time_limit_s: float = 0.0
+    devices: int = 0
     xla_deterministic: bool = False
 
     @property
@@ -144,6 +147,7 @@ def make_train_config(**overrides: Any) -> TrainConfig:
         "eval_every",
         "checkpoint_every",
         "seed",
+        "devices",
     ):
         value = getattr(config, name)
         if not isinstance(value, int) or isinstance(value, bool) or value < 0:
@@ -227,8 +231,17 @@ def eval_keys(count: int) -> jax.Array:
     return jax.vmap(jax.random.PRNGKey)(EVAL_SEED_BASE + jnp.arange(count))
 
 
-def make_train_fns(config: TrainConfig) -> TrainFns:
-    """Builds the env, networks and optimisers of `config` and the functions that use them."""
+def make_train_fns(config: TrainConfig, mesh: Any = None) -> TrainFns:
+    """Builds the env, networks and optimisers of `config` and the functions that use them.
+
+    Args:
+      config: the run's settings.
+      mesh: a `jax.sharding.Mesh` from `parallel.make_mesh` to train data-parallel on (each
+        gradient step's batch is split along its `data` axis); None for one device.
+    """
+    from mjx_toolgym.sac import parallel
+
+    constrain = parallel.batch_constraint(mesh)
     env = make_env(
         config.tool,
         anchor=config.anchor,
@@ -279,9 +292,8 @@ def make_train_fns(config: TrainConfig) -> TrainFns:
 
     def gradient_step(state: TrainState, key: jax.Array):
         sample_key, critic_key, actor_key = jax.random.split(key, 3)
-        batch = normalized_batch(
-            state.normalizer, replay.sample(state.replay, sample_key, config.batch_size)
-        )
+        sampled = constrain(replay.sample(state.replay, sample_key, config.batch_size))
+        batch = normalized_batch(state.normalizer, sampled)
         (critic_loss, critic_aux), critic_grads = jax.value_and_grad(
             losses.critic_loss, has_aux=True
         )(

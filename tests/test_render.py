@@ -1,0 +1,210 @@
+"""`mjx_toolgym.render`: videos with tooltip markers, the failure gallery, bad input."""
+
+import dataclasses
+import importlib.util
+import json
+import math
+import subprocess
+import sys
+
+import mujoco
+import numpy as np
+import pytest
+from PIL import Image
+
+from mjx_toolgym import render
+from mjx_toolgym.classic import make_classic_env
+from mjx_toolgym.expert import expert_policy
+
+SMALL = ["--width", "96", "--height", "72"]
+HAS_BASELINES = importlib.util.find_spec("mjx_toolgym.baselines") is not None
+
+
+def gif_frames(path):
+    with Image.open(path) as image:
+        frames = []
+        for i in range(image.n_frames):
+            image.seek(i)
+            frames.append(np.asarray(image.convert("RGB")))
+    return frames
+
+
+def test_gif_has_one_frame_per_state(tmp_path, capsys):
+    out = tmp_path / "episode.gif"
+    argv = ["--baseline", "expert", "--episodes", "1", "--episode-length", "10", "--out", str(out)]
+    assert render.main(argv + SMALL) == 0
+    frames = gif_frames(out)
+    # The reset state and each of the 10 steps.
+    assert len(frames) == 11
+    assert frames[0].shape == (72, 96, 3)
+    assert all(f.std() > 1.0 for f in frames), "a frame is blank"
+    assert np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 1.0, "no motion"
+    assert "11 frames" in capsys.readouterr().out
+
+
+def test_stride_keeps_first_and_last_state(tmp_path):
+    method = render.make_method("expert", None, "normal_wrench", overrides={"episode_length": 10})
+    path, results, count = render.record_video(
+        method, tmp_path / "s.gif", 2, 0, "closeup", 64, 48, 25.0, stride=4
+    )
+    # Steps 0, 4, 8 and the last (10) of each of the 2 episodes.
+    assert count == 8 == len(gif_frames(path))
+    assert [r.steps for r in results] == [10, 10]
+
+
+def noisy_state():
+    """A reset env with a large noise, its tooltip moved to 2 cm beside and 1 cm above the
+    head so the closeup camera sees it."""
+    env = make_classic_env("normal_wrench")
+    episode = env.sample_episode(np.random.default_rng(0))
+    episode["noise"] = np.array([0.008, 0.006, 0.3])
+    env.reset(options={"episode": episode})
+    yaw = env.data.qpos[3]
+    rotation = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0]])
+    tip = episode["screw_pos"] + np.array([-0.02, 0.0, 0.01])
+    env.data.qpos[0:3] = tip - np.append(rotation @ env.tooltip_offset, env.tooltip_offset[2])
+    mujoco.mj_forward(env.model, env.data)
+    return env
+
+
+def far_away(pose):
+    return render.Pose(pose.pos + np.array([0.0, 0.0, 10.0]), pose.yaw)
+
+
+def test_true_and_observed_markers_are_drawn():
+    env = noisy_state()
+    renderer = render.FrameRenderer(env.model, "closeup", 160, 120)
+    try:
+        markers = render.marker_poses(env.data.qpos, env.tooltip_offset, env.episode, env.tool_spec)
+        assert np.linalg.norm(markers.true.pos - markers.observed.pos) > 0.005
+        plain = renderer.render(env.data, markers, show_markers=False).astype(int)
+        drawn = renderer.render(env.data, markers).astype(int)
+        # Each marker alone: the same frame with the other one moved out of view.
+        no_true = dataclasses.replace(markers, true=far_away(markers.true))
+        no_observed = dataclasses.replace(markers, observed=far_away(markers.observed))
+        only_observed = renderer.render(env.data, no_true).astype(int)
+        only_true = renderer.render(env.data, no_observed).astype(int)
+    finally:
+        renderer.close()
+        env.close()
+    assert (np.abs(drawn - plain).max(axis=-1) > 30).sum() > 20
+    for shown, hidden, channel in ((only_true, only_observed, 1), (only_observed, only_true, 0)):
+        where = np.abs(shown - hidden).max(axis=-1) > 30
+        assert where.sum() > 10, "a marker is missing"
+        color = shown[where].mean(axis=0)
+        # Green (channel 1) for the true tooltip, red (0) for the observed one.
+        assert color[channel] > max(np.delete(color, channel)) + 20, color
+
+
+def test_marker_poses_follow_the_noise():
+    env = noisy_state()
+    markers = render.marker_poses(env.data.qpos, env.tooltip_offset, env.episode, env.tool_spec)
+    env.close()
+    yaw = markers.true.yaw
+    offset = markers.observed.pos - markers.true.pos
+    # noise[0:2] is in the tool frame: rotate it back.
+    local = [
+        math.cos(yaw) * offset[0] + math.sin(yaw) * offset[1],
+        -math.sin(yaw) * offset[0] + math.cos(yaw) * offset[1],
+    ]
+    np.testing.assert_allclose(local, [0.008, 0.006], atol=1e-9)
+    assert markers.observed.yaw == pytest.approx(yaw + 0.3)
+    period = env.tool_spec.symmetry_period
+    assert abs(markers.target.yaw - yaw) <= period / 2 + 1e-9
+
+
+@pytest.mark.parametrize(
+    ("success", "since_blocked", "at_rest", "kind"),
+    [
+        (True, 0, True, None),
+        (False, 0, True, render.STUCK),
+        (False, 20, False, render.STUCK),
+        (False, 20, True, render.WRONG_POSE),
+        (False, None, True, render.WRONG_POSE),
+        (False, None, False, render.UNCLASSIFIED),
+    ],
+)
+def test_classify_failure(success, since_blocked, at_rest, kind):
+    assert render.classify_failure(success, since_blocked, at_rest) == kind
+
+
+def test_biased_expert_arrives_at_the_wrong_pose(tmp_path):
+    # A 15 deg bias seats the pipe wrench on the head's centre at the wrong yaw, at rest.
+    env = make_classic_env("pipe_wrench")
+    policy = expert_policy("pipe_wrench", yaw_bias=math.radians(15))
+    result = render.run_episode(env, policy, env.sample_episode(np.random.default_rng(0)))
+    env.close()
+    assert not result.success and result.at_rest
+    assert math.degrees(result.yaw_error) == pytest.approx(15, abs=2)
+    assert result.kind == render.WRONG_POSE
+
+
+def test_gallery_writes_classified_stills(tmp_path, capsys):
+    out = tmp_path / "gallery"
+    argv = ["--baseline", "expert", "--yaw-bias", "15", "--tool", "pipe_wrench"]
+    argv += ["--gallery", str(out), "--per-kind", "1", "--max-episodes", "2", *SMALL]
+    assert render.main(argv) == 0
+    assert (out / "wrong_pose_01.png").is_file()
+    with Image.open(out / "wrong_pose_01.png") as still:
+        assert still.size == (96, 72)
+    assert (out / "failures.png").is_file()
+    record = json.loads((out / "gallery.json").read_text())
+    assert record["found"]["wrong_pose"] == 1
+    assert record["episodes"] <= 2
+    printed = capsys.readouterr().out
+    assert "arrived at the wrong pose: 1" in printed
+    if record["found"]["stuck"] == 0:
+        assert "none in" in printed
+
+
+@pytest.mark.skipif(not HAS_BASELINES, reason="mjx_toolgym.baselines not present")
+def test_pc_gets_stuck_on_contact(tmp_path):
+    method = render.make_method("pc", None, "normal_wrench")
+    record = render.failure_gallery(method, tmp_path, 1, 4, 0, "closeup", 64, 48)
+    assert record["found"]["stuck"] == 1
+    stuck = [r for r in record["results"] if r["kind"] == render.STUCK][0]
+    assert stuck["steps_since_blocked"] < render.CONTACT_STEPS or not stuck["at_rest"]
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--policy", "no/such/policy.npz"], "does not exist"),
+        (["--tool", "hammer"], "hammer"),
+        (["--baseline", "magic"], "magic"),
+        (["--episodes", "0"], "--episodes=0"),
+        (["--out", "clip.avi"], ".avi"),
+        (["--camera", "top"], "--camera='top'"),
+        (["--width", "5000"], "--width=5000"),
+        (["--baseline", "pc", "--yaw-bias", "5"], "--yaw-bias"),
+        (["--episode-length", "0"], "episode_length"),
+        (["--episodes", "two"], "--episodes"),
+        (["--policy", "p.npz", "--baseline", "pc"], "not allowed with"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line(argv, message, capsys, tmp_path):
+    assert render.main(argv + ["--out", str(tmp_path / "x.gif")] * ("--out" not in argv)) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1
+    assert message in err
+    assert not (tmp_path / "x.gif").exists()
+
+
+@pytest.mark.skipif(
+    importlib.util.find_spec("imageio_ffmpeg") is not None, reason="imageio-ffmpeg installed"
+)
+def test_mp4_without_ffmpeg_says_what_to_do(capsys, tmp_path):
+    assert render.main(["--out", str(tmp_path / "clip.mp4")]) == 2
+    err = capsys.readouterr().err
+    assert "imageio-ffmpeg" in err and ".gif" in err
+
+
+def test_module_runs_as_a_script():
+    done = subprocess.run(
+        [sys.executable, "-m", "mjx_toolgym.render", "--episodes", "0"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 2
+    assert done.stderr.strip() == "error: --episodes=0 must be positive"
