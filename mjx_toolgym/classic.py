@@ -14,7 +14,7 @@ import numpy as np
 
 from mjx_toolgym import obs as obs_lib
 from mjx_toolgym.assets import load_model, tooltip_offset
-from mjx_toolgym.tasks import TaskConfig, make_task_config, tool_spec
+from mjx_toolgym.tasks import TaskConfig, make_task_config, moving_grasp, tool_spec
 
 
 class ClassicToolEnv(gym.Env):
@@ -41,6 +41,8 @@ class ClassicToolEnv(gym.Env):
         self.model = load_model(tool, config, model_path)
         self.data = mujoco.MjData(self.model)
         self.tooltip_offset = tooltip_offset(self.model)
+        self._tool_body = self.model.body("tool").id
+        self._nominal_tool_pos = self.model.body_pos[self._tool_body].copy()
         self.obs_layout = dict(obs_lib.OBS_LAYOUT)
         self.render_mode = render_mode
         self._renderer = None
@@ -52,11 +54,17 @@ class ClassicToolEnv(gym.Env):
         self._episode_step = 0
 
     def sample_episode(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
-        """Draws one episode's screw pose, start pose and noise from `rng`."""
+        """Draws one episode's screw pose, start pose, noise and grasp from `rng`."""
         u = rng.random(obs_lib.NUM_EPISODE_UNIFORMS)
-        return obs_lib.episode_from_uniforms(
+        episode = obs_lib.episode_from_uniforms(
             np, u, self.tool_spec, self.config, self.tooltip_offset
         )
+        if moving_grasp(self.config):
+            grasp_u = rng.random(obs_lib.NUM_GRASP_UNIFORMS)
+            episode["grasp"] = obs_lib.grasp_from_uniforms(np, grasp_u, self.config)
+        else:
+            episode["grasp"] = np.zeros(3)
+        return episode
 
     def _observe(self) -> tuple[np.ndarray, float, dict[str, Any]]:
         ep = self._episode
@@ -69,9 +77,16 @@ class ClassicToolEnv(gym.Env):
             ep["screw_pos"],
             ep["screw_yaw"],
             self.config.anchor,
+            ep["grasp"],
         )
         pos_err, yaw_err = obs_lib.task_errors(
-            np, qpos, self.tooltip_offset, ep["screw_pos"], ep["screw_yaw"], self.tool_spec
+            np,
+            qpos,
+            self.tooltip_offset,
+            ep["screw_pos"],
+            ep["screw_yaw"],
+            self.tool_spec,
+            ep["grasp"],
         )
         info = {
             "success": bool(obs_lib.is_success(np, pos_err, yaw_err, self.tool_spec)),
@@ -88,8 +103,13 @@ class ClassicToolEnv(gym.Env):
             episode = {k: np.asarray(v, np.float64) for k, v in options["episode"].items()}
         else:
             episode = self.sample_episode(self.np_random)
+        episode.setdefault("grasp", np.zeros(3))
         self._episode = episode
         self._episode_step = 0
+        # The moving grasp moves the tool body itself (as the MJX env does per env).
+        pos, quat = obs_lib.grasped_tool_pose(np, self._nominal_tool_pos, episode["grasp"])
+        self.model.body_pos[self._tool_body] = pos
+        self.model.body_quat[self._tool_body] = quat
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[:] = episode["qpos"]
         self.data.ctrl[:] = episode["qpos"]

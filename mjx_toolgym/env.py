@@ -18,7 +18,7 @@ from mujoco import mjx
 
 from mjx_toolgym import obs as obs_lib
 from mjx_toolgym.assets import load_model, tooltip_offset
-from mjx_toolgym.tasks import TaskConfig, make_task_config, tool_spec
+from mjx_toolgym.tasks import TaskConfig, make_task_config, moving_grasp, tool_spec
 
 METRIC_NAMES = ("success", "pos_error", "yaw_error", "nonfinite")
 
@@ -43,6 +43,8 @@ class ToolEnv(Env):
         self.mjx_model = mjx.put_model(self.mj_model)
         self.tooltip_offset = tooltip_offset(self.mj_model)
         self.obs_layout = dict(obs_lib.OBS_LAYOUT)
+        self._tool_body = self.mj_model.body("tool").id
+        self._moving_grasp = moving_grasp(config)
 
     @property
     def observation_size(self) -> int:
@@ -57,11 +59,18 @@ class ToolEnv(Env):
         return "mjx"
 
     def sample_episode(self, key: jax.Array) -> dict[str, jax.Array]:
-        """Draws one episode's screw pose, start pose and noise from `key`."""
+        """Draws one episode's screw pose, start pose, noise and grasp from `key`."""
         u = jax.random.uniform(key, (obs_lib.NUM_EPISODE_UNIFORMS,))
-        return obs_lib.episode_from_uniforms(
+        episode = obs_lib.episode_from_uniforms(
             jnp, u, self.tool_spec, self.config, jnp.asarray(self.tooltip_offset, jnp.float32)
         )
+        if self._moving_grasp:
+            # A key of its own, so the fixed-grasp episodes of a key stay what they were.
+            grasp_u = jax.random.uniform(jax.random.fold_in(key, 1), (obs_lib.NUM_GRASP_UNIFORMS,))
+            episode["grasp"] = obs_lib.grasp_from_uniforms(jnp, grasp_u, self.config)
+        else:
+            episode["grasp"] = jnp.zeros((3,))
+        return episode
 
     def reset(self, rng: jax.Array) -> State:
         """Starts an episode; `rng` fixes its screw pose, start pose and noise."""
@@ -74,7 +83,8 @@ class ToolEnv(Env):
         """Starts the episode `episode` (as from `sample_episode`).
 
         Args:
-          episode: `screw_pos`, `screw_yaw`, `qpos`, `noise`, as `sample_episode` returns.
+          episode: `screw_pos`, `screw_yaw`, `qpos`, `noise` and optionally `grasp`, as
+            `sample_episode` returns.
           key: seeds the episodes that follow (auto-reset).
           forward: run MuJoCo's forward pass so that `pipeline_state` holds positions; the
             observation does not need it.
@@ -89,11 +99,13 @@ class ToolEnv(Env):
                 None
             ],
         )
+        grasp = jnp.asarray(episode.get("grasp", jnp.zeros((3,))), jnp.float32)
         if forward:
-            data = mjx.forward(self.mjx_model, data)
+            data = mjx.forward(self._model_for(grasp), data)
         info = {
             "key": key,
             "noise": jnp.asarray(episode["noise"], jnp.float32),
+            "grasp": grasp,
             "screw_pos": jnp.asarray(episode["screw_pos"], jnp.float32),
             "screw_yaw": jnp.asarray(episode["screw_yaw"], jnp.float32),
             "episode_step": jnp.zeros((), jnp.int32),
@@ -113,9 +125,16 @@ class ToolEnv(Env):
             info["screw_pos"],
             info["screw_yaw"],
             self.config.anchor,
+            self._grasp(info),
         )
         pos_err, yaw_err = obs_lib.task_errors(
-            jnp, data.qpos, offset, info["screw_pos"], info["screw_yaw"], self.tool_spec
+            jnp,
+            data.qpos,
+            offset,
+            info["screw_pos"],
+            info["screw_yaw"],
+            self.tool_spec,
+            self._grasp(info),
         )
         metrics = {
             "success": obs_lib.is_success(jnp, pos_err, yaw_err, self.tool_spec).astype(
@@ -127,17 +146,35 @@ class ToolEnv(Env):
         }
         return observation, obs_lib.reward(jnp, pos_err, yaw_err), metrics
 
-    def _physics(self, data: mjx.Data, ctrl: jax.Array) -> mjx.Data:
-        data = data.replace(ctrl=ctrl)
-        return jax.lax.fori_loop(
-            0, self.config.substeps, lambda _, d: mjx.step(self.mjx_model, d), data
+    def _grasp(self, info: dict[str, Any]) -> jax.Array | None:
+        return info["grasp"] if self._moving_grasp else None
+
+    def _model_for(self, grasp: jax.Array) -> mjx.Model:
+        """The model with the tool where this episode's grasp holds it (fixed grasp: as is).
+
+        Under `vmap` the two replaced fields become per-env, the way MJX batches models for
+        domain randomisation; every other field stays shared.
+        """
+        if not self._moving_grasp:
+            return self.mjx_model
+        model = self.mjx_model
+        nominal = model.body_pos[self._tool_body]
+        pos, quat = obs_lib.grasped_tool_pose(jnp, nominal, grasp)
+        return model.replace(
+            body_pos=model.body_pos.at[self._tool_body].set(pos),
+            body_quat=model.body_quat.at[self._tool_body].set(quat),
         )
+
+    def _physics(self, data: mjx.Data, ctrl: jax.Array, grasp: jax.Array) -> mjx.Data:
+        data = data.replace(ctrl=ctrl)
+        model = self._model_for(grasp)
+        return jax.lax.fori_loop(0, self.config.substeps, lambda _, d: mjx.step(model, d), data)
 
     def step(self, state: State, action: jax.Array) -> State:
         """Advances one control step (`config.substeps` physics steps)."""
         before = state.pipeline_state
         ctrl = obs_lib.next_ctrl(jnp, before.qpos, action, self.config)
-        after = self._physics(before, ctrl)
+        after = self._physics(before, ctrl, state.info["grasp"])
         finite = (
             jnp.all(jnp.isfinite(after.qpos))
             & jnp.all(jnp.isfinite(after.qvel))
@@ -198,6 +235,7 @@ class AutoResetEnv(Wrapper):
             **stepped.info,
             "key": jnp.where(done, next_key, stepped.info["key"]),
             "noise": pick(fresh.info["noise"], stepped.info["noise"]),
+            "grasp": pick(fresh.info["grasp"], stepped.info["grasp"]),
             "screw_pos": pick(fresh.info["screw_pos"], stepped.info["screw_pos"]),
             "screw_yaw": pick(fresh.info["screw_yaw"], stepped.info["screw_yaw"]),
             "episode_step": pick(fresh.info["episode_step"], stepped.info["episode_step"]),

@@ -61,9 +61,10 @@ def export_policy(path: str | Path, actor_params: Any, normalizer: Any, config: 
       The path written.
     """
     from mjx_toolgym.obs import ACTION_SIZE, OBS_LAYOUT, OBSERVATION_SIZE
-    from mjx_toolgym.tasks import make_task_config
+    from mjx_toolgym.tasks import make_task_config, task_overrides
 
-    task = make_task_config(episode_length=config.episode_length, noise_scale=config.noise_scale)
+    overrides = task_overrides(config)
+    task = make_task_config(**overrides)
     layers = _dense_layers(actor_params)
     metadata = {
         "format": FORMAT,
@@ -80,6 +81,7 @@ def export_policy(path: str | Path, actor_params: Any, normalizer: Any, config: 
             "output": "tanh(mean) of a tanh-Gaussian; the mean is the first half of the last layer",
         },
         "normalize_obs": bool(config.normalize_obs),
+        "task_overrides": overrides,
         "train_config": {
             k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()
         },

@@ -23,6 +23,8 @@ OBSERVATION_SIZE = 15
 ACTION_SIZE = 4
 NUM_EPISODE_UNIFORMS = 11
 """Uniform draws that fix one episode: screw pose (4), start pose (4), noise (3)."""
+NUM_GRASP_UNIFORMS = 3
+"""Further uniform draws of the moving grasp (x, y, yaw), taken only when it is on."""
 
 
 def wrap_angle(xp: Any, angle: Any, period: float = 2 * math.pi) -> Any:
@@ -43,14 +45,24 @@ def rotate_z(xp: Any, yaw: Any, vec: Any) -> Any:
     return xp.stack([c * x - s * y, s * x + c * y, z], axis=-1)
 
 
-def tooltip_pose(xp: Any, qpos: Any, tooltip_offset: Any) -> tuple[Any, Any]:
+def tooltip_pose(xp: Any, qpos: Any, tooltip_offset: Any, grasp: Any = None) -> tuple[Any, Any]:
     """True tooltip (position, yaw) from the end-effector joints and the tool's offset.
 
     The end-effector body sits at the origin with slides x, y, z and a yaw hinge, so its pose
     is qpos[0:4]; the tool is rigid, its tooltip `tooltip_offset` away in the ee frame.
+
+    Args:
+      xp: numpy or jax.numpy.
+      qpos: the joints (..., 4).
+      tooltip_offset: the nominal tooltip position in the ee frame (3,).
+      grasp: the moving grasp's (dx, dy, dyaw) (..., 3): the tool origin (its tooltip) shifted
+        by (dx, dy) in the ee frame and turned by dyaw about it; None for the fixed grasp.
     """
     ee_pos, ee_yaw = qpos[..., 0:3], qpos[..., 3]
-    return ee_pos + rotate_z(xp, ee_yaw, tooltip_offset), ee_yaw
+    if grasp is None:
+        return ee_pos + rotate_z(xp, ee_yaw, tooltip_offset), ee_yaw
+    shift = xp.concatenate([grasp[..., 0:2], xp.zeros_like(grasp[..., :1])], axis=-1)
+    return ee_pos + rotate_z(xp, ee_yaw, tooltip_offset + shift), ee_yaw + grasp[..., 2]
 
 
 def pose_vector(xp: Any, pos: Any, yaw: Any) -> Any:
@@ -72,12 +84,17 @@ def build_observation(
     screw_pos: Any,
     screw_yaw: Any,
     anchor: bool,
+    grasp: Any = None,
 ) -> Any:
-    """The policy's observation: [ee pose (anchor), noisy tooltip pose, screw pose]."""
+    """The policy's observation: [ee pose (anchor), noisy tooltip pose, screw pose].
+
+    The noisy tooltip is drawn around the true one, so under a moving grasp (`grasp`) it
+    carries the grasp's offset while the anchor does not.
+    """
     ee_pose = pose_vector(xp, qpos[..., 0:3], qpos[..., 3])
     if not anchor:
         ee_pose = xp.zeros_like(ee_pose)
-    tip_pos, tip_yaw = tooltip_pose(xp, qpos, tooltip_offset)
+    tip_pos, tip_yaw = tooltip_pose(xp, qpos, tooltip_offset, grasp)
     obs_pos, obs_yaw = noisy_tooltip(xp, tip_pos, tip_yaw, noise)
     return xp.concatenate(
         [ee_pose, pose_vector(xp, obs_pos, obs_yaw), pose_vector(xp, screw_pos, screw_yaw)],
@@ -86,10 +103,16 @@ def build_observation(
 
 
 def task_errors(
-    xp: Any, qpos: Any, tooltip_offset: Any, screw_pos: Any, screw_yaw: Any, spec: ToolSpec
+    xp: Any,
+    qpos: Any,
+    tooltip_offset: Any,
+    screw_pos: Any,
+    screw_yaw: Any,
+    spec: ToolSpec,
+    grasp: Any = None,
 ) -> tuple[Any, Any]:
     """(position error in metres, yaw error in radians) of the true tooltip."""
-    tip_pos, tip_yaw = tooltip_pose(xp, qpos, tooltip_offset)
+    tip_pos, tip_yaw = tooltip_pose(xp, qpos, tooltip_offset, grasp)
     pos_err = xp.sqrt(xp.sum((tip_pos - screw_pos) ** 2, axis=-1))
     return pos_err, yaw_error(xp, tip_yaw, screw_yaw, spec.symmetry_period)
 
@@ -139,6 +162,18 @@ def episode_from_uniforms(
         ]
     )
     return {"screw_pos": screw_pos, "screw_yaw": screw_yaw, "qpos": qpos, "noise": noise}
+
+
+def grasp_from_uniforms(xp: Any, u: Any, config: TaskConfig) -> Any:
+    """Maps `NUM_GRASP_UNIFORMS` uniforms to the moving grasp's (dx, dy, dyaw) (3,)."""
+    r, ry = config.grasp_pos_range, config.grasp_yaw_range
+    return xp.stack([_lerp(-r, r, u[0]), _lerp(-r, r, u[1]), _lerp(-ry, ry, u[2])])
+
+
+def grasped_tool_pose(xp: Any, nominal_pos: Any, grasp: Any) -> tuple[Any, Any]:
+    """The tool body's (pos, quat) in the ee frame under `grasp`; its origin is the tooltip."""
+    shift = xp.concatenate([grasp[..., 0:2], xp.zeros_like(grasp[..., :1])], axis=-1)
+    return nominal_pos + shift, screw_quat(xp, grasp[..., 2])
 
 
 def screw_quat(xp: Any, yaw: Any) -> Any:

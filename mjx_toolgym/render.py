@@ -186,12 +186,18 @@ def marker_poses(
     Args:
       qpos: the end-effector joints (4,).
       tooltip_offset: the tooltip in the end-effector frame (3,).
-      episode: the running episode (`noise`, `screw_pos`, `screw_yaw`).
+      episode: the running episode (`noise`, `screw_pos`, `screw_yaw`, optional `grasp`).
       spec: the tool's `ToolSpec` (the head's symmetry period).
     """
     from mjx_toolgym import obs as obs_lib
 
-    tip_pos, tip_yaw = obs_lib.tooltip_pose(np, np.asarray(qpos), np.asarray(tooltip_offset))
+    grasp = episode.get("grasp")
+    tip_pos, tip_yaw = obs_lib.tooltip_pose(
+        np,
+        np.asarray(qpos),
+        np.asarray(tooltip_offset),
+        None if grasp is None else np.asarray(grasp),
+    )
     obs_pos, obs_yaw = obs_lib.noisy_tooltip(np, tip_pos, tip_yaw, np.asarray(episode["noise"]))
     screw_yaw = float(episode["screw_yaw"])
     # The head looks the same every symmetry period: show the copy the tool should turn to.

@@ -129,6 +129,11 @@ class TaskConfig:
       start_z_range: (low, high) of the tooltip's start height, metres.
       start_yaw_range: the end-effector's start yaw is uniform in [-r, r], radians.
       success_terminates: end the episode (termination, no bootstrap) once engaged.
+      grasp_pos_range: the moving grasp (past the paper): at every reset the tool shifts in
+        the end-effector's x-y plane by up to this much (uniform in [-r, r] per axis),
+        metres; 0 = the paper's fixed grasp.
+      grasp_yaw_range: the moving grasp's yaw: the tool turns about its tooltip by up to
+        this much relative to the end-effector (uniform in [-r, r]), radians.
       iterations: constraint solver iterations (None keeps the MJCF's).
       ls_iterations: solver line-search iterations (None keeps the MJCF's).
     """
@@ -146,6 +151,8 @@ class TaskConfig:
     start_z_range: tuple[float, float] = (0.035, 0.06)
     start_yaw_range: float = math.pi / 6
     success_terminates: bool = True
+    grasp_pos_range: float = 0.0
+    grasp_yaw_range: float = 0.0
     iterations: int | None = None
     ls_iterations: int | None = None
 
@@ -153,6 +160,30 @@ class TaskConfig:
 # Bounds on the end-effector's commanded pose (x, y, z, yaw): keep the tool near the workspace.
 CTRL_LOW = (-0.3, -0.3, -0.1, -math.pi)
 CTRL_HIGH = (0.3, 0.3, 0.3, math.pi)
+
+
+MOVING_GRASP = {"grasp_pos_range": 0.003, "grasp_yaw_range": math.radians(3.0)}
+"""The moving-grasp setting of the experiments (docs/RESULTS.md): 3 mm and 3 degrees."""
+
+
+def moving_grasp(config: TaskConfig) -> bool:
+    """Whether `config` perturbs the grasp at every reset."""
+    return config.grasp_pos_range > 0 or config.grasp_yaw_range > 0
+
+
+def task_overrides(train_config: Any) -> dict[str, Any]:
+    """The `TaskConfig` overrides a training run (a `TrainConfig`) trains and is judged on.
+
+    The export records them, so evaluation rebuilds the same task for a policy.
+    """
+    overrides = {
+        "anchor": bool(train_config.anchor),
+        "episode_length": int(train_config.episode_length),
+        "noise_scale": float(train_config.noise_scale),
+    }
+    if getattr(train_config, "moving_grasp", False):
+        overrides.update(MOVING_GRASP)
+    return overrides
 
 
 def tool_spec(tool: str) -> ToolSpec:
@@ -214,6 +245,8 @@ def make_task_config(**overrides: Any) -> TaskConfig:
     _check_range("start_xy_range", config.start_xy_range, 0.0, 0.2)
     _check_range("start_yaw_range", config.start_yaw_range, 0.0, math.pi)
     _check_range("screw_yaw_periods", config.screw_yaw_periods, 0.0, 12.0)
+    _check_range("grasp_pos_range", config.grasp_pos_range, 0.0, 0.02)
+    _check_range("grasp_yaw_range", config.grasp_yaw_range, 0.0, math.radians(20.0))
     _check_interval("screw_z_range", config.screw_z_range)
     _check_interval("start_z_range", config.start_z_range)
     if config.start_z_range[0] < config.screw_z_range[1] + 0.02:

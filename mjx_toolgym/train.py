@@ -73,6 +73,17 @@ def load_config_file(path: str) -> dict[str, Any]:
     return values
 
 
+def _one_line_parser(**kwargs):
+    """An argparse parser whose errors raise `UsageError` (one line, exit 2), not a usage dump."""
+    import argparse
+
+    class OneLineParser(argparse.ArgumentParser):
+        def error(self, message: str):
+            raise UsageError(f"{message}; see python -m mjx_toolgym.train --help")
+
+    return OneLineParser(**kwargs)
+
+
 def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
@@ -82,7 +93,7 @@ def build_parser(defaults: TrainConfig):
     import argparse
 
     docs = _field_docs()
-    parser = argparse.ArgumentParser(
+    parser = _one_line_parser(
         prog="python -m mjx_toolgym.train",
         description="Train SAC on a ToolGym task in MJX.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,

@@ -117,6 +117,8 @@ def test_eval_keys_are_fixed_and_held_out():
         (["--tool", "hammer"], "tool='hammer'"),
         (["--config", "no_such_config"], "no_such_config"),
         (["--discount", "1.5"], "discount=1.5"),
+        (["--resume"], "holds no run"),
+        (["--grasp-pos-range", "1"], "unrecognized"),
     ],
 )
 def test_bad_values_exit_2(tmp_path, capsys, flags, message):
@@ -200,6 +202,7 @@ def test_kill_and_resume_finishes(tmp_path):
     )
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     assert "resumed from epoch" in resumed.stdout
+    assert "the replay buffer was not checkpointed and starts empty" in resumed.stdout
     assert "held-out success" in resumed.stdout
     epochs = [
         json.loads(line)["epoch"] for line in (run_dir / "metrics.jsonl").read_text().splitlines()

@@ -21,7 +21,7 @@ import optax
 
 from mjx_toolgym.env import make_env
 from mjx_toolgym.sac import losses, networks, replay
-from mjx_toolgym.tasks import TOOLS
+from mjx_toolgym.tasks import TOOLS, task_overrides
 
 EVAL_SEED_BASE = 2**30
 """Held-out evaluation episodes use keys PRNGKey(EVAL_SEED_BASE + i): a root disjoint from
@@ -59,6 +59,8 @@ class TrainConfig:
       checkpoint_buffer: include the replay buffer in checkpoints (exact resume).
       episode_length: control steps per episode (the task's truncation).
       noise_scale: multiplies the tool's observation-noise ranges.
+      moving_grasp: train on the moving grasp (`tasks.MOVING_GRASP`: at every reset the tool
+        shifts up to 3 mm and turns up to 3 deg in the hand), past the paper's fixed grasp.
       time_limit_s: stop after the epoch that passes this wall time (0: no limit), then
         evaluate, checkpoint and export as at a normal end (CLI only).
       devices: train data-parallel over this many local devices (0: all); num_envs,
@@ -77,7 +79,7 @@ class TrainConfig:
     buffer_capacity: int = 200_000
     warmup_steps: int = 4_000
     learning_starts: int = 4_000
-    discount: float = 0.97
+    discount: float = 0.99
     tau: float = 0.005
     actor_lr: float = 1e-3
     critic_lr: float = 1e-3
@@ -93,6 +95,7 @@ class TrainConfig:
     checkpoint_buffer: bool = False
     episode_length: int = 80
     noise_scale: float = 1.0
+    moving_grasp: bool = False
     time_limit_s: float = 0.0
     devices: int = 0
     xla_deterministic: bool = False
@@ -242,12 +245,7 @@ def make_train_fns(config: TrainConfig, mesh: Any = None) -> TrainFns:
     from mjx_toolgym.sac import parallel
 
     constrain = parallel.batch_constraint(mesh)
-    env = make_env(
-        config.tool,
-        anchor=config.anchor,
-        episode_length=config.episode_length,
-        noise_scale=config.noise_scale,
-    )
+    env = make_env(config.tool, **task_overrides(config))
     bare_env = env.unwrapped if hasattr(env, "unwrapped") else env.env
     obs_size, action_size = env.observation_size, env.action_size
     nets = networks.make_networks(obs_size, action_size, config.hidden)

@@ -1,0 +1,196 @@
+"""The evaluation protocol and `python -m mjx_toolgym.evaluate`: instances, outputs, errors."""
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mjx_toolgym import evaluate
+from mjx_toolgym.evaluate import RESULT_FILES, eval_episodes, main
+from mjx_toolgym.export import export_policy
+from mjx_toolgym.tasks import TOOLS, tool_spec
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def write_policy(path, tool, anchor=True):
+    """An exported policy from freshly initialised (untrained) actor params.
+
+    The params are drawn in numpy in the actor's Flax layout (LeCun-normal kernels, zero
+    biases), which is all `export_policy` reads; eager Flax init costs seconds per op here.
+    """
+    from mjx_toolgym.sac.networks import init_normalizer
+    from mjx_toolgym.sac.trainer import make_train_config
+
+    config = make_train_config(tool=tool, anchor=anchor, hidden=(16, 16))
+    rng = np.random.default_rng(0)
+    sizes = [15, *config.hidden, 2 * 4]
+    mlp = {
+        f"Dense_{i}": {
+            "kernel": rng.normal(0.0, fan_in**-0.5, (fan_in, fan_out)).astype(np.float32),
+            "bias": np.zeros(fan_out, np.float32),
+        }
+        for i, (fan_in, fan_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True))
+    }
+    return export_policy(path, {"params": {"MLP_0": mlp}}, init_normalizer(15), config)
+
+
+@pytest.fixture(scope="module")
+def policies(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("policies")
+    return {
+        "anchor": write_policy(folder / "anchor.npz", "normal_wrench"),
+        "no_anchor": write_policy(folder / "no_anchor.npz", "normal_wrench", anchor=False),
+    }
+
+
+def test_instances_are_fixed_distinct_and_in_range():
+    first = eval_episodes("pipe_wrench", 45)
+    again = eval_episodes("pipe_wrench", 23)
+    for a, b in zip(first, again, strict=False):
+        for key in a:
+            np.testing.assert_array_equal(a[key], b[key])
+    noise = np.array([ep["noise"] for ep in first])
+    assert len(np.unique(noise[:, 2])) == 45  # every instance its own noise
+    x_min, y_min, x_max, y_max = tool_spec("pipe_wrench").noise_box
+    assert np.all((noise[:, 0] >= x_min) & (noise[:, 0] <= x_max))
+    assert np.all((noise[:, 1] >= y_min) & (noise[:, 1] <= y_max))
+    other = eval_episodes("normal_wrench", 1)[0]
+    assert not np.allclose(other["screw_pos"], first[0]["screw_pos"])  # tools differ
+
+
+def test_summary_pools_instances_and_spreads_over_runs():
+    fixed = {"pos_error": np.full(2, 0.002), "yaw_error": np.zeros(2), "length": [10.0, 80.0]}
+    runs = [{"success": np.array(s, float), **fixed} for s in ([1, 1], [0, 1], [0, 0])]
+    row = evaluate.summarize("PC", "normal_wrench", "mujoco", runs)
+    assert row["success"] == pytest.approx(0.5)
+    assert row["success_std"] == pytest.approx(0.5)  # std of 1, 0.5, 0 with ddof 1
+    assert row["runs"] == 3 and row["instances"] == 6
+    assert row["pos_error_mm"] == pytest.approx(2.0) and row["length"] == pytest.approx(45.0)
+    assert evaluate.summarize("PC", "normal_wrench", "mujoco", runs[:1])["success_std"] == 0.0
+
+
+def test_baseline_cli_writes_all_outputs_and_keeps_other_files(tmp_path, capsys):
+    out = tmp_path / "eval"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    code = main(
+        ["--baseline", "pc", "--tool", "normal_wrench", "--episodes", "6", "--out", str(out)]
+    )
+    printed = capsys.readouterr().out
+    assert code == 0
+    assert "normal_wrench | PC | MuJoCo: run 1/1, 6/6 instances, success" in printed
+    assert "| normal_wrench | PC | MuJoCo |" in printed
+    assert (out / "notes.txt").read_text() == "mine"
+    assert sorted(p.name for p in out.iterdir()) == sorted([*RESULT_FILES, "notes.txt"])
+    record = json.loads((out / "results.json").read_text())
+    (row,) = record["results"]
+    assert row["instances"] == 6 and row["method"] == "PC" and 0.0 <= row["success"] <= 1.0
+    assert record["protocol"]["eval_root"] == evaluate.EVAL_ROOT
+    with open(out / "results.csv") as f:
+        (line,) = list(csv.DictReader(f))
+    assert line["tool"] == "normal_wrench" and float(line["success"]) == row["success"]
+    assert (out / "success_bars.png").read_bytes()[:4] == b"\x89PNG"
+    assert "| normal_wrench | PC | MuJoCo |" in (out / "results.md").read_text()
+    # A second run overwrites its own results, nothing else.
+    argv = ["--baseline", "pc", "--tool", "normal_wrench", "--episodes", "2", "--out", str(out)]
+    assert main(argv) == 0
+    assert json.loads((out / "results.json").read_text())["results"][0]["instances"] == 2
+    assert (out / "notes.txt").read_text() == "mine"
+
+
+def test_physics_both_runs_the_same_instances_in_mjx(tmp_path, capsys, policies):
+    out = tmp_path / "both"
+    argv = ["--policy", str(policies["anchor"]), "--baseline", "pc_prior", "--episodes", "3"]
+    # One tool and one batch size: MJX compiles reset and step once for all four rows.
+    assert main([*argv, "--tool", "normal_wrench", "--physics", "both", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "MJX - MuJoCo" in printed
+    record = json.loads((out / "results.json").read_text())
+    engines = {(r["method"], r["physics"]) for r in record["results"]}
+    assert engines == {(m, p) for m in ("SAC", "PC+Prior") for p in ("mujoco", "mjx")}
+    assert len(record["sim_gaps"]) == 2
+    for row in record["results"]:
+        assert row["tool"] == "normal_wrench" and row["instances"] == 3
+        assert 1 <= row["length"] <= 80 and np.isfinite(row["pos_error_mm"])
+
+
+def test_policies_group_by_tool_and_anchor(policies):
+    anchor, no_anchor = str(policies["anchor"]), str(policies["no_anchor"])
+    argv = ["--policy", anchor, "--policy", no_anchor, "--policy", anchor, "--baseline", "pc"]
+    args = evaluate.build_parser().parse_args([*argv, "--episodes", "4"])
+    jobs = evaluate.plan_jobs(args)
+    summary = [(j.tool, j.method, j.anchor, len(j.runs)) for j in jobs]
+    assert ("normal_wrench", "SAC", True, 2) in summary
+    assert ("normal_wrench", "SAC w/o anchor", False, 1) in summary
+    assert ("normal_wrench", "PC", True, 1) in summary  # beside policies: the policies' tools
+    assert len(summary) == 3
+    alone = evaluate.plan_jobs(evaluate.build_parser().parse_args(["--baseline", "pc"]))
+    assert [j.tool for j in alone] == list(TOOLS)  # alone: every tool
+    assert [len(j.runs) for j in alone] == [3] * 4  # 300 instances in blocks of 100
+    result = evaluate.evaluate_method(
+        "SAC w/o anchor", "normal_wrench", jobs[1].runs, anchor=False, log=None
+    )["mujoco"]
+    assert result["instances"] == 4 and result["method"] == "SAC w/o anchor"
+
+
+def test_the_anchor_flag_decides_what_the_controller_sees():
+    for anchor in (True, False):
+        seen = []
+
+        def spy(observation, seen=seen):
+            seen.append(np.array(observation))
+            return np.zeros(4)
+
+        episodes = eval_episodes("normal_wrench", 2)
+        evaluate.run_classic("normal_wrench", spy, episodes, anchor, episode_length=3)
+        ee_pose = np.array(seen)[:, 0:5]
+        assert len(seen) == 6 and np.all(ee_pose == 0.0) != anchor
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--policy", "missing/policy.npz"], "--policy='missing/policy.npz'"),
+        (["--baseline", "pc", "--episodes", "0"], "--episodes=0"),
+        (["--baseline", "pc", "--episodes", "-3"], "--episodes=-3"),
+        (["--baseline", "pid"], "--baseline='pid'"),
+        (["--baseline", "pc", "--tool", "hammer"], "--tool='hammer'"),
+        (["--baseline", "pc", "--physics", "warp"], "--physics='warp'"),
+        (["--baseline", "pc", "--episodes", "ten"], "--episodes"),
+        ([], "--policy PATH"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, needle):
+    out = tmp_path / "out"
+    assert main([*argv, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and err.count("\n") == 1, err
+    assert not out.exists()
+
+
+def test_policy_for_another_tool_is_refused(tmp_path, capsys, policies):
+    argv = ["--policy", str(policies["anchor"]), "--tool", "screwdriver", "--out", str(tmp_path)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "'normal_wrench'" in err and "--tool='screwdriver'" in err and err.count("\n") == 1
+
+
+def test_module_entry_point_refuses_bad_input():
+    result = subprocess.run(
+        [sys.executable, "-m", "mjx_toolgym.evaluate", "--baseline", "pc", "--episodes", "0"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [
+        f"{evaluate.PROG}: error: --episodes=0: must be a positive number of instances "
+        f"(default {evaluate.POLICY_INSTANCES} per policy, {evaluate.BASELINE_INSTANCES} "
+        "per baseline)"
+    ]

@@ -1,0 +1,76 @@
+"""The moving grasp: the tool sits differently in the hand at every reset, on both physics."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from mjx_toolgym import expert_policy, make_classic_env, make_env
+from mjx_toolgym import obs as obs_lib
+from mjx_toolgym.tasks import MOVING_GRASP
+
+
+@pytest.fixture(scope="module")
+def grasp_env():
+    env = make_env("normal_wrench", auto_reset=False, **MOVING_GRASP)
+    return env, jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+
+
+def test_grasp_is_redrawn_per_env_within_its_range(grasp_env):
+    env, reset, _ = grasp_env
+    states = reset(jax.random.split(jax.random.PRNGKey(0), 64))
+    grasp = np.asarray(states.info["grasp"])
+    r, ry = MOVING_GRASP["grasp_pos_range"], MOVING_GRASP["grasp_yaw_range"]
+    assert np.all(np.abs(grasp[:, :2]) <= r) and np.all(np.abs(grasp[:, 2]) <= ry)
+    assert np.unique(grasp[:, 0]).size == 64  # every env holds its tool differently
+    assert grasp[:, :2].std() > r / 3 and grasp[:, 2].std() > ry / 3
+
+
+def test_anchor_no_longer_pins_the_tooltip(grasp_env):
+    env, reset, _ = grasp_env
+    states = reset(jax.random.split(jax.random.PRNGKey(1), 16))
+    qpos = np.asarray(states.pipeline_state.qpos)
+    nominal, _ = obs_lib.tooltip_pose(np, qpos, env.tooltip_offset)
+    true_pos = np.asarray(states.pipeline_state.site_xpos[:, env.mj_model.site("tooltip").id])
+    shift = np.linalg.norm(true_pos - nominal, axis=-1)
+    grasp = np.asarray(states.info["grasp"])
+    np.testing.assert_allclose(shift, np.linalg.norm(grasp[:, :2], axis=-1), atol=1e-6)
+    # The reward and the success use the true tooltip, where the physics has it.
+    pos_err = np.linalg.norm(true_pos - np.asarray(states.info["screw_pos"]), axis=-1)
+    np.testing.assert_allclose(np.asarray(states.metrics["pos_error"]), pos_err, atol=1e-6)
+
+
+def test_fixed_grasp_is_the_default_and_keeps_the_episode_stream():
+    plain = make_env("normal_wrench", auto_reset=False)
+    moving = make_env("normal_wrench", auto_reset=False, **MOVING_GRASP)
+    key = jax.random.PRNGKey(5)
+    a, b = plain.sample_episode(key), moving.sample_episode(key)
+    np.testing.assert_array_equal(np.asarray(a["grasp"]), np.zeros(3))
+    for name in ("screw_pos", "screw_yaw", "qpos", "noise"):
+        np.testing.assert_array_equal(np.asarray(a[name]), np.asarray(b[name]))
+
+
+def test_moving_grasp_matches_classic_mujoco(grasp_env):
+    env, _, _ = grasp_env
+    classic = make_classic_env("normal_wrench", **MOVING_GRASP)
+    policy = expert_policy("normal_wrench")
+    episode = jax.tree_util.tree_map(np.asarray, env.sample_episode(jax.random.PRNGKey(3)))
+    state = jax.jit(env.reset_to)(episode, jax.random.PRNGKey(0))
+    obs, _ = classic.reset(options={"episode": episode})
+    np.testing.assert_allclose(np.asarray(state.obs), obs, atol=1e-6)
+    step = jax.jit(env.step)
+    for _ in range(40):
+        state = step(state, jnp.asarray(policy(np.asarray(state.obs)), jnp.float32))
+        obs, *_ = classic.step(policy(obs))
+    np.testing.assert_allclose(np.asarray(state.obs), obs, atol=3e-3)
+    mujoco.mj_forward(classic.model, classic.data)
+    true_pos, _ = obs_lib.tooltip_pose(
+        np, classic.data.qpos, classic.tooltip_offset, classic.episode["grasp"]
+    )
+    np.testing.assert_allclose(classic.data.site("tooltip").xpos, true_pos, atol=1e-12)
+
+
+def test_grasp_range_is_validated():
+    with pytest.raises(ValueError, match="grasp_pos_range=0.5"):
+        make_classic_env("screwdriver", grasp_pos_range=0.5)

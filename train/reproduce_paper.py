@@ -1,0 +1,220 @@
+"""Reproduce the paper's experiment: SAC with and without anchor, 3 seeds, four tools.
+
+    python train/reproduce_paper.py                 # the GPU sizes (train/gpu.toml)
+    python train/reproduce_paper.py --quick         # a CPU-sized smoke run of the same grid
+    python train/reproduce_paper.py --moving-grasp  # also the moving-grasp grid (past the paper)
+
+Every (tool, anchor, grasp) unit trains its seeds together under `vmap` (one compiled
+program, each seed its own keys, buffer and networks), logs one metrics file per seed,
+checkpoints the stacked state, and exports one policy per seed. The script is resumable: a
+finished unit is skipped, an interrupted one continues from its last checkpoint. When the
+training is done it evaluates every policy and the PC / PC+Prior baselines with the paper's
+protocol (100 instances per policy, 300 per baseline) in classic MuJoCo and in MJX
+(`python -m mjx_toolgym.evaluate --physics both`), and writes the tables and the figure
+under `--out` (docs/RESULTS.md reads them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from mjx_toolgym.export import export_policy
+from mjx_toolgym.sac import checkpoint, trainer
+from mjx_toolgym.sac.logger import MetricsLogger
+from mjx_toolgym.tasks import TOOLS
+from mjx_toolgym.train import _enable_compile_cache, config_record, load_config_file
+
+QUICK = dict(
+    num_envs=16,
+    total_steps=16 * 50 * 4,
+    batch_size=128,
+    grad_steps_per_env_step=4,
+    buffer_capacity=20_000,
+    warmup_steps=800,
+    learning_starts=800,
+    steps_per_epoch=50,
+    eval_every=2,
+    eval_episodes=16,
+    checkpoint_every=2,
+    hidden=(64, 64),
+)
+"""CPU sizes: minutes per unit; checks the pipeline end to end, not the paper's numbers."""
+
+
+def unit_name(tool: str, anchor: bool, moving_grasp: bool) -> str:
+    """The folder name of one (tool, anchor, grasp) unit of the grid."""
+    return f"{tool}_{'anchor' if anchor else 'noanchor'}{'_grasp' if moving_grasp else ''}"
+
+
+def _seed_slice(tree: Any, index: int) -> Any:
+    return jax.tree_util.tree_map(lambda x: x[index], tree)
+
+
+def train_unit(config: trainer.TrainConfig, seeds: list[int], unit_dir: Path) -> dict[str, Any]:
+    """Trains `config` for every seed together under vmap; resumes from `unit_dir`.
+
+    Returns:
+      The unit's record: env steps per seed, wall time, device, final held-out evaluation.
+    """
+    done_file = unit_dir / "done.json"
+    if done_file.is_file():
+        print(f"{unit_dir.name}: done already, skipping", flush=True)
+        return json.loads(done_file.read_text())
+    fns = trainer.make_train_fns(config)
+    keys = jnp.stack([jax.random.PRNGKey(seed) for seed in seeds])
+    state = jax.jit(jax.vmap(fns.init))(keys)
+    epoch_fn = jax.jit(jax.vmap(fns.epoch), donate_argnums=0)
+    evaluate_fn = jax.jit(jax.vmap(fns.evaluate, in_axes=(0, 0, None)))
+    held_out = trainer.eval_keys(config.eval_episodes)
+    manager = checkpoint.CheckpointManager(unit_dir / "checkpoints")
+    start_epoch = 0
+    if manager.latest_epoch() is not None:
+        state, start_epoch, note = manager.restore_latest(state, with_buffer=False)
+        print(f"{unit_dir.name}: {note}", flush=True)
+    unit_dir.mkdir(parents=True, exist_ok=True)
+    record_file = unit_dir / "config.json"
+    if not record_file.is_file():
+        record_file.write_text(json.dumps({"config": config_record(config), "seeds": seeds}))
+    for seed in seeds:
+        (unit_dir / f"seed{seed}").mkdir(parents=True, exist_ok=True)
+    loggers = [
+        MetricsLogger(unit_dir / f"seed{seed}", start_epoch > 0, start_epoch) for seed in seeds
+    ]
+    device = jax.devices()[0]
+    print(
+        f"{unit_dir.name}: {len(seeds)} seeds x {config.num_envs} envs on {device.device_kind}, "
+        f"{config.num_epochs} epochs (compiling...)",
+        flush=True,
+    )
+    start = time.time()
+    final_eval: dict[str, Any] = {}
+    for epoch in range(start_epoch, config.num_epochs):
+        state, metrics = epoch_fn(state)
+        last = epoch + 1 == config.num_epochs
+        if last or (config.eval_every and (epoch + 1) % config.eval_every == 0):
+            metrics = {**metrics, **evaluate_fn(state.actor_params, state.normalizer, held_out)}
+        metrics = jax.device_get(metrics)
+        if not all(bool(jnp.all(jnp.isfinite(v))) for v in metrics.values()):
+            raise RuntimeError(
+                f"{unit_dir.name}: training diverged at epoch {epoch + 1}; the last good "
+                f"checkpoint {manager.latest_epoch()} is left untouched"
+            )
+        env_steps = jax.device_get(state.env_steps)
+        for i, logger in enumerate(loggers):
+            row = {k: float(v[i]) for k, v in metrics.items()}
+            logger.log(
+                epoch + 1, {**row, "env_steps": int(env_steps[i]), "wall_s": time.time() - start}
+            )
+        if "eval_success" in metrics:
+            final_eval = {
+                k: [float(x) for x in v] for k, v in metrics.items() if k.startswith("eval_")
+            }
+            print(
+                f"{unit_dir.name}: epoch {epoch + 1}/{config.num_epochs}, "
+                f"{int(env_steps[0]):,} steps per seed, held-out success "
+                + ", ".join(f"{s:.0%}" for s in final_eval["eval_success"])
+                + f" ({time.time() - start:.0f} s)",
+                flush=True,
+            )
+        if last or (config.checkpoint_every and (epoch + 1) % config.checkpoint_every == 0):
+            manager.save(epoch + 1, state, with_buffer=False)
+    for logger in loggers:
+        logger.close()
+    for i, seed in enumerate(seeds):
+        export_policy(
+            unit_dir / f"seed{seed}" / "policy.npz",
+            _seed_slice(state.actor_params, i),
+            _seed_slice(state.normalizer, i),
+            dataclasses.replace(config, seed=seed),
+        )
+    record = {
+        "unit": unit_dir.name,
+        "tool": config.tool,
+        "anchor": config.anchor,
+        "moving_grasp": config.moving_grasp,
+        "seeds": seeds,
+        "env_steps_per_seed": int(jax.device_get(state.env_steps)[0]),
+        "wall_s_this_session": time.time() - start,
+        "device": f"{device.platform} ({device.device_kind})",
+        "final_eval": final_eval,
+        "finished": datetime.datetime.now().isoformat(timespec="seconds"),
+    }
+    done_file.write_text(json.dumps(record, indent=2))
+    return record
+
+
+def evaluate_grid(units: list[dict[str, Any]], runs_dir: Path, out: Path, episodes: int | None):
+    """Evaluates every trained policy and the baselines with `mjx_toolgym.evaluate`."""
+    from mjx_toolgym import evaluate
+
+    for moving in sorted({u["moving_grasp"] for u in units}):
+        argv = []
+        for unit in units:
+            if unit["moving_grasp"] != moving:
+                continue
+            for seed in unit["seeds"]:
+                argv += ["--policy", str(runs_dir / unit["unit"] / f"seed{seed}" / "policy.npz")]
+        argv += ["--baseline", "pc", "--baseline", "pc_prior", "--tool", "all"]
+        argv += ["--physics", "both", "--out", str(out / ("moving_grasp" if moving else "paper"))]
+        if moving:
+            argv += ["--moving-grasp"]
+        if episodes:
+            argv += ["--episodes", str(episodes)]
+        print("evaluating: python -m mjx_toolgym.evaluate " + " ".join(argv), flush=True)
+        code = evaluate.main(argv)
+        if code:
+            raise SystemExit(code)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python train/reproduce_paper.py", description=__doc__)
+    parser.add_argument("--quick", action="store_true", help="CPU sizes (a smoke run)")
+    parser.add_argument("--config", default="gpu", help="TOML config for the GPU sizes")
+    parser.add_argument("--tools", nargs="+", default=list(TOOLS), choices=TOOLS)
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    parser.add_argument("--total-steps", type=int, help="env steps per seed (overrides)")
+    parser.add_argument("--moving-grasp", action="store_true", help="add the moving-grasp grid")
+    parser.add_argument("--only-moving-grasp", action="store_true", help="only that grid")
+    parser.add_argument("--runs-dir", default="runs/paper", help="where runs are saved")
+    parser.add_argument("--out", default="results/paper", help="where results are written")
+    parser.add_argument("--eval-episodes", type=int, help="cut the protocol's instance counts")
+    parser.add_argument("--skip-eval", action="store_true", help="train only")
+    args = parser.parse_args(argv)
+    _enable_compile_cache(jax)
+    base = dict(QUICK) if args.quick else load_config_file(args.config)
+    if args.total_steps:
+        base["total_steps"] = args.total_steps
+    grasps = [True] if args.only_moving_grasp else [False, True] if args.moving_grasp else [False]
+    runs_dir = Path(args.runs_dir)
+    units = []
+    for moving in grasps:
+        for tool in args.tools:
+            for anchor in (True, False):
+                overrides = {**base, "tool": tool, "anchor": anchor, "moving_grasp": moving}
+                try:
+                    config = trainer.make_train_config(**overrides)
+                except ValueError as err:
+                    print(f"error: {err}", file=sys.stderr)
+                    return 2
+                unit_dir = runs_dir / unit_name(tool, anchor, moving)
+                units.append(train_unit(config, args.seeds, unit_dir))
+    summary = Path(args.out) / "training.json"
+    summary.parent.mkdir(parents=True, exist_ok=True)
+    summary.write_text(json.dumps(units, indent=2))
+    if not args.skip_eval:
+        evaluate_grid(units, runs_dir, Path(args.out), args.eval_episodes)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
