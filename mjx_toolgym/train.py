@@ -424,6 +424,11 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
             print(f"time limit of {config.time_limit_s:.0f} s reached; stopping", flush=True)
             break
     logger.close()
+    if not eval_metrics:  # resumed a run that had no epoch left: judge the restored policy
+        eval_metrics = {
+            k: float(v)
+            for k, v in evaluate_fn(state.actor_params, state.normalizer, held_out).items()
+        }
     from mjx_toolgym.export import export_policy
 
     policy_path = export_policy(
