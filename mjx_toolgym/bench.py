@@ -7,6 +7,29 @@ actions (`random_rollout` in a `lax.scan`), and the bare floor under it (`jax.vm
 `substeps` times per control step, same model, envs and steps), so env/bare is the env's
 overhead. Then the classic C MuJoCo env in one process, and optionally in several. Writes
 `bench_<tool>_<impl>.json` and `.md` to `--out` and prints the Markdown table.
+
+With `--train`, also the training throughput of the project's SAC and of brax's SAC on the
+same env, side by side in this process, with matched settings (envs, batch, gradient steps
+per env step, network sizes, learning rate, discount):
+
+    python -m mjx_toolgym.bench --train --train-envs 256 --train-batch 256 --train-utd 8
+
+- project: `make_train_fns` epochs (`--train-steps` vectorised env steps each, jitted with
+  the buffer donated, as the CLI runs them), each timed until ready; the first call holds
+  the compile, `--train-epochs` later calls are the steady state (median). Compile is
+  `first epoch - steady epoch`.
+- brax: `_brax_peer.run_brax_sac`, its epochs made the same length (`--train-steps` actor
+  steps), `--train-epochs + 1` of them, each followed by a brax evaluation. Its rates come
+  from brax's own `training/walltime` (prefill and epochs only, blocked until ready) between
+  the first and the last epoch, so neither compile nor evaluation is in them; its compile is
+  estimated the same way (first epoch, from brax's `training/sps`, minus a steady epoch).
+- With `--train-success-threshold X --train-seconds T`, each trainer then runs afresh for up
+  to T seconds, evaluating after every epoch, and the bench records the wall time (from the
+  trainer's start, compile and evaluations included) and env steps at which the held-out
+  success first reaches X. Project: `evaluate` on the fixed held-out keys. brax: its
+  `eval/episode_success`, the summed per-step success over its own eval episodes, which is
+  the engaged fraction because success ends an episode (`_brax_peer` explains); its eval
+  reward is recorded beside it.
 """
 
 from __future__ import annotations
@@ -34,6 +57,7 @@ from mujoco import mjx
 from mjx_toolgym import obs as obs_lib
 from mjx_toolgym.classic import make_classic_env
 from mjx_toolgym.env import make_env, random_rollout
+from mjx_toolgym.sac.trainer import TrainConfig, eval_keys, make_train_config, make_train_fns
 from mjx_toolgym.tasks import TOOLS
 
 PROG = "python -m mjx_toolgym.bench"
@@ -84,6 +108,47 @@ def _non_negative_int(text: str) -> int:
     return value
 
 
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = 0.0
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"invalid value {text!r}: give a positive number")
+    return value
+
+
+def _fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0.0 < value <= 1.0:
+        raise argparse.ArgumentTypeError(f"invalid value {text!r}: give a number in (0, 1]")
+    return value
+
+
+def _discount(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"invalid value {text!r}: give a number in (0, 1)")
+    return value
+
+
+def _hidden(text: str) -> tuple[int, ...]:
+    fix = "give a comma list of positive layer sizes, e.g. --train-hidden 256,256"
+    try:
+        values = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid value {text!r}: {fix}") from None
+    if any(v < 1 for v in values):
+        raise argparse.ArgumentTypeError(f"invalid value {text!r}: {fix}")
+    return values
+
+
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     """Parses the command line; bad input exits with code 2 and one line on stderr.
 
@@ -104,7 +169,69 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         "--classic-procs", type=_non_negative_int, default=0, help="0 skips the multi-process run"
     )
     parser.add_argument("--out", type=Path, default=Path("bench_results"))
-    return parser.parse_args(argv)
+    # Defaults are the project's training defaults (`TrainConfig`), so a bare --train times
+    # what `mjx_toolgym.train` would run.
+    d = TrainConfig()
+    train = parser.add_argument_group("training throughput (off unless --train)")
+    train.add_argument(
+        "--train", action="store_true", help="also time the project's SAC and brax's SAC"
+    )
+    train.add_argument("--train-envs", type=_positive_int, default=d.num_envs, help="envs")
+    train.add_argument("--train-batch", type=_positive_int, default=d.batch_size, help="batch")
+    train.add_argument(
+        "--train-utd",
+        type=_positive_int,
+        default=d.grad_steps_per_env_step,
+        help="gradient steps per env step",
+    )
+    train.add_argument(
+        "--train-steps",
+        type=_positive_int,
+        default=d.steps_per_epoch,
+        help="vectorised env steps per epoch",
+    )
+    train.add_argument(
+        "--train-epochs", type=_positive_int, default=3, help="timed epochs after the first"
+    )
+    train.add_argument("--train-hidden", type=_hidden, default=d.hidden, help="e.g. 256,256")
+    train.add_argument(
+        "--train-lr", type=_positive_float, default=d.actor_lr, help="actor and critic lr"
+    )
+    train.add_argument("--train-discount", type=_discount, default=d.discount)
+    train.add_argument(
+        "--train-learning-starts",
+        type=_non_negative_int,
+        default=None,
+        help="transitions before gradient steps (brax: min_replay_size); default the batch",
+    )
+    train.add_argument(
+        "--train-eval-envs", type=_positive_int, default=d.eval_episodes, help="eval episodes"
+    )
+    train.add_argument(
+        "--train-success-threshold",
+        type=_fraction,
+        default=None,
+        help="time-to-threshold: held-out success to reach (needs --train-seconds)",
+    )
+    train.add_argument(
+        "--train-seconds",
+        type=_positive_float,
+        default=None,
+        help="time-to-threshold: wall-time budget per trainer",
+    )
+    args = parser.parse_args(argv)
+    if (args.train_success_threshold is None) != (args.train_seconds is None):
+        _fail("--train-success-threshold and --train-seconds go together: give both or neither")
+    if args.train_seconds is not None and not args.train:
+        _fail("--train-success-threshold/--train-seconds need --train")
+    if args.train_learning_starts is None:
+        args.train_learning_starts = args.train_batch
+    elif args.train_learning_starts < args.train_batch:
+        _fail(
+            f"--train-learning-starts {args.train_learning_starts} is below --train-batch "
+            f"{args.train_batch}: raise it, or leave it out (= the batch)"
+        )
+    return args
 
 
 def _check_impl(impl: str) -> None:
@@ -276,6 +403,197 @@ def bench_classic(tool: str, steps: int, procs: int, substeps: int) -> dict[str,
     return {"procs": procs, "steps": procs * steps, **_rates(procs * steps, end - start, substeps)}
 
 
+def train_settings(args: argparse.Namespace) -> dict[str, Any]:
+    """The matched settings both trainers get, from the `--train-*` options."""
+    return {
+        "num_envs": args.train_envs,
+        "batch_size": args.train_batch,
+        "grad_steps_per_env_step": args.train_utd,
+        "steps_per_epoch": args.train_steps,
+        "timed_epochs": args.train_epochs,
+        "hidden": list(args.train_hidden),
+        "lr": args.train_lr,
+        "discount": args.train_discount,
+        "learning_starts": args.train_learning_starts,
+        "eval_envs": args.train_eval_envs,
+        "episode_length": TrainConfig().episode_length,
+        "buffer_capacity": max(TrainConfig().buffer_capacity, args.train_learning_starts),
+    }
+
+
+def _project_config(tool: str, settings: dict[str, Any]) -> TrainConfig:
+    return make_train_config(
+        tool=tool,
+        num_envs=settings["num_envs"],
+        batch_size=settings["batch_size"],
+        grad_steps_per_env_step=settings["grad_steps_per_env_step"],
+        steps_per_epoch=settings["steps_per_epoch"],
+        hidden=tuple(settings["hidden"]),
+        actor_lr=settings["lr"],
+        critic_lr=settings["lr"],
+        discount=settings["discount"],
+        warmup_steps=settings["learning_starts"],
+        learning_starts=settings["learning_starts"],
+        buffer_capacity=settings["buffer_capacity"],
+        eval_episodes=settings["eval_envs"],
+        episode_length=settings["episode_length"],
+    )
+
+
+def _timed(fn: Callable, *args: Any) -> tuple[Any, float]:
+    start = time.perf_counter()
+    out = jax.block_until_ready(fn(*args))
+    return out, time.perf_counter() - start
+
+
+def bench_project_sac(tool: str, settings: dict[str, Any]) -> dict[str, Any]:
+    """Times the project's SAC epochs: compile (first minus steady call) and steady rates.
+
+    After the first epoch, untimed epochs run until the buffer holds `learning_starts`
+    transitions, so every timed epoch does all its gradient steps.
+    """
+    config = _project_config(tool, settings)
+    fns = make_train_fns(config)
+    epoch_fn = jax.jit(fns.epoch, donate_argnums=0)
+    state, init_s = _timed(jax.jit(fns.init), jax.random.PRNGKey(config.seed))
+    (state, _), first_epoch_s = _timed(epoch_fn, state)
+    per_epoch = config.num_envs * config.steps_per_epoch
+    fill_epochs = max(-(-config.learning_starts // per_epoch) - 1, 0)
+    for _ in range(fill_epochs):
+        state, _ = jax.block_until_ready(epoch_fn(state))
+    times = []
+    for _ in range(settings["timed_epochs"]):
+        (state, _), seconds = _timed(epoch_fn, state)
+        times.append(seconds)
+    epoch_s = statistics.median(times)
+    return {
+        "init_s": init_s,
+        "first_epoch_s": first_epoch_s,
+        "epoch_s": epoch_s,
+        "epoch_compile_s": max(first_epoch_s - epoch_s, 0.0),
+        "fill_epochs": fill_epochs,
+        "env_steps_per_epoch": per_epoch,
+        "grad_steps_per_epoch": config.steps_per_epoch * config.grad_steps_per_env_step,
+        "env_steps_per_s": per_epoch / epoch_s,
+        "grad_steps_per_s": config.steps_per_epoch * config.grad_steps_per_env_step / epoch_s,
+    }
+
+
+def _brax_kwargs(tool: str, settings: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "tool": tool,
+        "num_envs": settings["num_envs"],
+        "batch_size": settings["batch_size"],
+        "grad_updates_per_step": settings["grad_steps_per_env_step"],
+        "hidden": tuple(settings["hidden"]),
+        "lr": settings["lr"],
+        "discount": settings["discount"],
+        "episode_length": settings["episode_length"],
+        "num_eval_envs": settings["eval_envs"],
+        "min_replay_size": settings["learning_starts"],
+        "max_replay_size": settings["buffer_capacity"],
+    }
+
+
+def _brax_timesteps(settings: dict[str, Any], epochs: int) -> int:
+    # brax's epoch is (num_timesteps - prefill) / epochs env steps; make it steps_per_epoch
+    # actor steps, as the project's.
+    num_envs = settings["num_envs"]
+    prefill = -(-settings["learning_starts"] // num_envs) * num_envs
+    return prefill + epochs * num_envs * settings["steps_per_epoch"]
+
+
+def bench_brax_sac(tool: str, settings: dict[str, Any]) -> dict[str, Any]:
+    """brax's SAC with the same settings: one compile epoch and `timed_epochs` more."""
+    from mjx_toolgym import _brax_peer
+
+    epochs = settings["timed_epochs"] + 1
+    return _brax_peer.run_brax_sac(
+        **_brax_kwargs(tool, settings),
+        num_timesteps=_brax_timesteps(settings, epochs),
+        num_evals=epochs + 1,
+    )
+
+
+def _project_to_threshold(
+    tool: str, settings: dict[str, Any], threshold: float, seconds: float
+) -> dict[str, Any]:
+    start = time.perf_counter()
+    config = _project_config(tool, settings)
+    fns = make_train_fns(config)
+    epoch_fn = jax.jit(fns.epoch, donate_argnums=0)
+    evaluate = jax.jit(fns.evaluate)
+    keys = eval_keys(config.eval_episodes)
+    state = jax.jit(fns.init)(jax.random.PRNGKey(config.seed))
+    evals, threshold_s, stopped = [], None, "time"
+    while True:
+        state, _ = epoch_fn(state)
+        metrics = jax.device_get(evaluate(state.actor_params, state.normalizer, keys))
+        row = {
+            "wall_s": time.perf_counter() - start,
+            "env_steps": int(state.env_steps),
+            "eval_success": float(metrics["eval_success"]),
+        }
+        evals.append(row)
+        if row["eval_success"] >= threshold:
+            threshold_s, stopped = row["wall_s"], "threshold"
+            break
+        if row["wall_s"] >= seconds:
+            break
+    return _threshold_row(evals, threshold_s, stopped, time.perf_counter() - start)
+
+
+def _threshold_row(evals, threshold_s, stopped, total_s) -> dict[str, Any]:
+    reached = [e for e in evals if threshold_s is not None and e["wall_s"] == threshold_s]
+    return {
+        "threshold_s": threshold_s,
+        "env_steps_at_threshold": reached[0]["env_steps"] if reached else None,
+        "total_s": total_s,
+        "stopped": stopped,
+        "final_eval_success": evals[-1]["eval_success"] if evals else None,
+        "evals": evals,
+    }
+
+
+def _brax_to_threshold(
+    tool: str, settings: dict[str, Any], threshold: float, seconds: float
+) -> dict[str, Any]:
+    from mjx_toolgym import _brax_peer
+
+    max_epochs = 1_000_000  # never reached: the run stops on time or threshold
+    run = _brax_peer.run_brax_sac(
+        **_brax_kwargs(tool, settings),
+        num_timesteps=_brax_timesteps(settings, max_epochs),
+        num_evals=max_epochs + 1,
+        stop_after_s=seconds,
+        success_threshold=threshold,
+    )
+    row = _threshold_row(run["evals"], run["threshold_s"], run["stopped"], run["total_s"])
+    row["final_eval_reward"] = run["final_eval_reward"]
+    return row
+
+
+def bench_train(tool: str, args: argparse.Namespace) -> dict[str, Any]:
+    """The `--train` section: both trainers' throughput, then optional time-to-threshold."""
+    settings = train_settings(args)
+    section = {
+        "settings": settings,
+        "project": bench_project_sac(tool, settings),
+        "brax": bench_brax_sac(tool, settings),
+    }
+    if args.train_success_threshold is not None:
+        threshold, seconds = args.train_success_threshold, args.train_seconds
+        section["time_to_threshold"] = {
+            "threshold": threshold,
+            "seconds": seconds,
+            "metric": "held-out success (project: evaluate on fixed keys; brax: "
+            "eval/episode_success on its eval episodes)",
+            "project": _project_to_threshold(tool, settings, threshold, seconds),
+            "brax": _brax_to_threshold(tool, settings, threshold, seconds),
+        }
+    return section
+
+
 def environment_info(argv: Sequence[str], cache_dir: str) -> dict[str, Any]:
     """Date, command line, package versions, device and CPU count, for the JSON record."""
     device = jax.devices()[0]
@@ -283,7 +601,7 @@ def environment_info(argv: Sequence[str], cache_dir: str) -> dict[str, Any]:
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "command": f"{PROG} {shlex.join(argv)}".strip(),
         "versions": {
-            pkg: metadata.version(pkg) for pkg in ("jax", "jaxlib", "mujoco", "mujoco-mjx")
+            pkg: metadata.version(pkg) for pkg in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "brax")
         },
         "device": {"platform": device.platform, "device_kind": device.device_kind},
         "cpu_count": os.cpu_count(),
@@ -322,7 +640,54 @@ def markdown_table(result: dict[str, Any]) -> str:
             f"| classic MuJoCo, {run['procs']} proc | {run['procs']} | | "
             f"{_fmt(run['env_steps_per_s'])} | {_fmt(run['physics_steps_per_s'])} | |"
         )
+    if "train" in result:
+        lines += ["", *train_table(result["train"])]
     return "\n".join(lines) + "\n"
+
+
+def _fmt_s(value: float | None) -> str:
+    return "" if value is None or value != value else f"{value:.1f}"
+
+
+def train_table(train: dict[str, Any]) -> list[str]:
+    """The `--train` section as Markdown lines: throughput, then time-to-threshold if run."""
+    cfg = train["settings"]
+    lines = [
+        f"Training: {cfg['num_envs']} envs, batch {cfg['batch_size']}, "
+        f"{cfg['grad_steps_per_env_step']} gradient steps per env step, hidden {cfg['hidden']}, "
+        f"lr {cfg['lr']:g}, discount {cfg['discount']:g}, epochs of {cfg['steps_per_epoch']} "
+        f"env steps ({cfg['timed_epochs']} timed)",
+        "",
+        "| trainer | epoch compile_s | steady epoch_s | env steps/s | gradient steps/s | "
+        "first eval_s |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for name, label in (("project", "project SAC"), ("brax", "brax SAC")):
+        row = train[name]
+        lines.append(
+            f"| {label} | {_fmt_s(row['epoch_compile_s'])} | {row['epoch_s']:.3f} | "
+            f"{_fmt(row['env_steps_per_s'])} | {_fmt(row['grad_steps_per_s'])} | "
+            f"{_fmt_s(row.get('first_eval_s'))} |"
+        )
+    ttt = train.get("time_to_threshold")
+    if ttt:
+        lines += [
+            "",
+            f"Time to held-out success >= {ttt['threshold']:g} (budget {ttt['seconds']:g} s "
+            "per trainer, wall time from its start, compile and evaluations included)",
+            "",
+            "| trainer | reached at s | env steps | stopped | last success |",
+            "|---|---:|---:|---|---:|",
+        ]
+        for name, label in (("project", "project SAC"), ("brax", "brax SAC")):
+            row = ttt[name]
+            steps = row["env_steps_at_threshold"]
+            lines.append(
+                f"| {label} | {_fmt_s(row['threshold_s'])} | "
+                f"{'' if steps is None else _fmt(steps)} | {row['stopped']} | "
+                f"{row['final_eval_success']:.2f} |"
+            )
+    return lines
 
 
 def write_results(result: dict[str, Any], out: Path) -> tuple[Path, Path]:
@@ -366,6 +731,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         result["classic"].append(
             bench_classic(args.tool, args.classic_steps, args.classic_procs, substeps)
         )
+    if args.train:
+        result["train"] = bench_train(args.tool, args)
     write_results(result, args.out)
     print(markdown_table(result), end="")
     return 0

@@ -201,7 +201,9 @@ class ToolEnv(Env):
             obs=observation,
             reward=reward,
             done=done,
-            metrics=metrics,
+            # Keep entries outer wrappers added (brax's EvalWrapper adds `reward`): a scan
+            # over steps needs the state's structure unchanged.
+            metrics={**state.metrics, **metrics},
             info=info,
         )
 

@@ -417,7 +417,9 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
         )
         if "eval_success" in metrics:
             line += f" | held-out {metrics['eval_success']:5.1%}"
-        print(line + f" | ETA {_format_duration(eta)}", flush=True)
+        # The first epoch's time holds the compile: no rate to extrapolate from yet.
+        eta_text = _format_duration(eta) if timed_steps else "--"
+        print(line + f" | ETA {eta_text}", flush=True)
         if last or (config.checkpoint_every and (epoch + 1) % config.checkpoint_every == 0):
             manager.save(epoch + 1, state, config.checkpoint_buffer)
         if out_of_time:

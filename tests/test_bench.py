@@ -38,3 +38,65 @@ def test_bad_input_exits_2_naming_the_flag(argv, flag, capsys):
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
     assert flag in err and argv[1] in err and err.count("\n") == 1
+
+
+TRAIN_ARGV = [
+    "--train",
+    "--train-envs",
+    "4",
+    "--train-batch",
+    "8",
+    "--train-utd",
+    "1",
+    "--train-steps",
+    "20",
+    "--train-epochs",
+    "2",
+    "--train-hidden",
+    "32,32",
+    "--train-lr",
+    "1e-3",
+    "--train-discount",
+    "0.97",
+    "--train-eval-envs",
+    "4",
+]
+
+
+def test_small_train_run_writes_both_trainers(tmp_path, monkeypatch):
+    # Same settings as tests/test_brax_peer.py's brax run: they share compiles (conftest cache).
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", jax.config.jax_compilation_cache_dir)
+    argv = ["--num-envs", "2", "--steps", "3", "--classic-steps", "50", "--repeats", "1"]
+    assert bench.main([*argv, *TRAIN_ARGV, "--out", str(tmp_path)]) == 0
+    result = json.loads((tmp_path / "bench_normal_wrench_jax.json").read_text())
+    assert {"mjx", "classic"} <= set(result) and "brax" in result["versions"]
+    train = result["train"]
+    assert train["settings"]["num_envs"] == 4 and train["settings"]["hidden"] == [32, 32]
+    for name in ("project", "brax"):
+        part = train[name]
+        for key in ("first_epoch_s", "epoch_s", "env_steps_per_s", "grad_steps_per_s"):
+            assert part[key] > 0, (name, key)
+        assert part["epoch_compile_s"] >= 0
+        assert part["env_steps_per_epoch"] == 4 * 20
+    assert train["brax"]["first_eval_s"] > 0
+    assert "time_to_threshold" not in train
+    table = (tmp_path / "bench_normal_wrench_jax.md").read_text()
+    assert "| project SAC |" in table and "| brax SAC |" in table
+
+
+@pytest.mark.parametrize(
+    "argv, flag",
+    [
+        (["--train", "--train-seconds", "5"], "--train-success-threshold"),
+        (["--train-success-threshold", "0.5", "--train-seconds", "5"], "--train"),
+        (["--train", "--train-hidden", "32,x"], "--train-hidden"),
+        (["--train", "--train-success-threshold", "2", "--train-seconds", "5"], "--train-suc"),
+        (["--train", "--train-batch", "16", "--train-learning-starts", "8"], "--train-lea"),
+    ],
+)
+def test_bad_train_input_exits_2_naming_the_flag(argv, flag, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        bench.main(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert flag in err and err.count("\n") == 1
