@@ -357,6 +357,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="evaluate on the moving grasp (the tool shifts up to 3 mm and turns up to 3 deg "
         "in the hand at every instance); policies trained on it get it anyway",
     )
+    parser.add_argument(
+        "--noise-scale",
+        type=float,
+        help="multiply the tools' observation noise (default 1, the paper's; policies are "
+        "judged at this scale too when given)",
+    )
     parser.add_argument("--out", default="runs/eval", help="folder for the result files")
     parser.add_argument(
         "--physics",
@@ -420,6 +426,12 @@ def plan_jobs(args: argparse.Namespace) -> list[Job]:
     else:
         tools = TOOLS if args.tool in (None, "all") else (args.tool,)
     grasp = dict(MOVING_GRASP) if args.moving_grasp else {}
+    if args.noise_scale is not None:
+        if not 0.0 <= args.noise_scale <= 10.0:
+            raise UsageError(
+                f"--noise-scale={args.noise_scale}: must be in [0, 10] (1: the paper's)"
+            )
+        grasp["noise_scale"] = args.noise_scale
     jobs = []
     for tool in tools:
         groups: dict[tuple[str, bool, tuple], list[Any]] = {}

@@ -157,6 +157,7 @@ def test_the_anchor_flag_decides_what_the_controller_sees():
     [
         (["--policy", "missing/policy.npz"], "--policy='missing/policy.npz'"),
         (["--baseline", "pc", "--episodes", "0"], "--episodes=0"),
+        (["--baseline", "pc", "--noise-scale", "-1"], "--noise-scale=-1.0"),
         (["--baseline", "pc", "--episodes", "-3"], "--episodes=-3"),
         (["--baseline", "pid"], "--baseline='pid'"),
         (["--baseline", "pc", "--tool", "hammer"], "--tool='hammer'"),
