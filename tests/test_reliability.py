@@ -3,10 +3,12 @@
 import json
 import random
 import signal
+import site
 import subprocess
 import sys
 import time
 import warnings
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -205,9 +207,19 @@ def test_wheel_installs_and_runs_outside_the_repo(tmp_path):
     )
     (wheel,) = wheels.glob("mjx_toolgym-*.whl")
     venv = tmp_path / "venv"
-    # The fresh venv sees the test venv's dependencies but not its (editable) mjx_toolgym.
-    subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)], check=True)
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
     python = venv / "bin" / "python"
+    # The fresh venv sees this venv's dependencies through a .pth of plain paths, whose own
+    # .pth files (the editable install's finder among them) are not run: so mjx_toolgym can
+    # only come from the wheel.
+    purelib = subprocess.run(
+        [str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
+    parent = [p for p in site.getsitepackages() if Path(p).is_dir()]
+    (Path(purelib) / "parent_deps.pth").write_text("\n".join(parent) + "\n")
     subprocess.run(
         [str(python), "-m", "pip", "install", "--no-deps", "--force-reinstall", str(wheel)],
         check=True,
