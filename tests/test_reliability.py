@@ -2,6 +2,7 @@
 
 import json
 import random
+import shutil
 import signal
 import site
 import subprocess
@@ -14,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from test_train import REPO, TINY, _env, _train_cmd
+from test_train import REPO, TINY, _env, _train_cmd, start_until_first_checkpoint
 
 from mjx_toolgym.sac import trainer
 from mjx_toolgym.sac.checkpoint import CheckpointManager
@@ -60,19 +61,7 @@ def test_same_seed_same_metrics(reference_run, tmp_path):
 
 def test_killed_run_resumes_bit_exact_with_its_buffer(reference_run, tmp_path):
     run_dir = tmp_path / "killed"
-    proc = subprocess.Popen(
-        _train_cmd(run_dir, "--total-steps", "200", "--checkpoint-buffer"),
-        env=_env(),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    checkpoints = run_dir / "checkpoints"
-    deadline = time.time() + 600
-    while time.time() < deadline and proc.poll() is None:
-        if checkpoints.exists() and any(p.name.isdigit() for p in checkpoints.iterdir()):
-            break
-        time.sleep(0.1)
+    proc = start_until_first_checkpoint(run_dir, "--total-steps", "200", "--checkpoint-buffer")
     time.sleep(random.uniform(0.0, 0.5))  # a random point after the first checkpoint
     if proc.poll() is not None:
         pytest.skip("the tiny run finished before it could be killed (machine too fast)")
@@ -189,6 +178,27 @@ def test_broken_model_file_names_the_file(tmp_path):
 
 @pytest.mark.slow
 def test_wheel_installs_and_runs_outside_the_repo(tmp_path):
+    # Build from a copy of the sources: an in-place build leaves build/ and *.egg-info in the
+    # checkout, whose stale files a later wheel would pick up.
+    source = tmp_path / "source"
+    shutil.copytree(
+        REPO,
+        source,
+        ignore=shutil.ignore_patterns(
+            ".git",
+            ".*cache",
+            ".ci-venv",
+            ".whl",
+            "runs",
+            "build",
+            "dist",
+            "*.egg-info",
+            "__pycache__",
+            "results",
+            "notebooks",
+            "img",
+        ),
+    )
     wheels = tmp_path / "wheels"
     subprocess.run(
         [
@@ -200,7 +210,7 @@ def test_wheel_installs_and_runs_outside_the_repo(tmp_path):
             "--no-build-isolation",
             "-w",
             str(wheels),
-            str(REPO),
+            str(source),
         ],
         check=True,
         capture_output=True,

@@ -160,22 +160,29 @@ def _env():
     return env
 
 
-def test_kill_and_resume_finishes(tmp_path):
-    run_dir = tmp_path / "run"
-    # Slow the tiny run down so it is still going when the first checkpoint lands.
+def start_until_first_checkpoint(run_dir, *flags, timeout=600):
+    """Starts a tiny training run and returns its process once its first checkpoint exists
+    (or once it ended or `timeout` seconds passed)."""
     proc = subprocess.Popen(
-        _train_cmd(run_dir, "--total-steps", "400"),
+        _train_cmd(run_dir, *flags),
         env=_env(),
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
     )
     checkpoints = run_dir / "checkpoints"
-    deadline = time.time() + 400
+    deadline = time.time() + timeout
     while time.time() < deadline and proc.poll() is None:
         if checkpoints.exists() and any(p.name.isdigit() for p in checkpoints.iterdir()):
             break
-        time.sleep(0.2)
+        time.sleep(0.1)
+    return proc
+
+
+def test_kill_and_resume_finishes(tmp_path):
+    run_dir = tmp_path / "run"
+    # Slow the tiny run down so it is still going when the first checkpoint lands.
+    proc = start_until_first_checkpoint(run_dir, "--total-steps", "400", timeout=400)
     assert proc.poll() is None, "the run ended before it could be killed:\n" + proc.stdout.read()
     proc.send_signal(signal.SIGKILL)
     proc.wait()
