@@ -45,7 +45,6 @@ import statistics
 import sys
 import time
 from collections.abc import Callable, Sequence
-from importlib import metadata
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -55,13 +54,13 @@ import numpy as np
 from mujoco import mjx
 
 from mjx_toolgym import obs as obs_lib
+from mjx_toolgym._cli import enable_compile_cache, package_versions
 from mjx_toolgym.classic import make_classic_env
 from mjx_toolgym.env import make_env, random_rollout
 from mjx_toolgym.sac.trainer import TrainConfig, eval_keys, make_train_config, make_train_fns
 from mjx_toolgym.tasks import TOOLS
 
 PROG = "python -m mjx_toolgym.bench"
-CACHE_DIR = Path.home() / ".cache" / "mjx_toolgym" / "jax"
 IMPLS = tuple(impl.value for impl in mjx.Impl)
 
 
@@ -88,34 +87,26 @@ def _num_envs_list(text: str) -> list[int]:
     return values
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"invalid value {text!r}: give a positive integer")
-    return value
+def _number_type(convert: Callable[[str], Any], accept: Callable[[Any], bool], fix: str):
+    """An argparse `type` that converts, checks the value, and names the fix when it fails."""
+
+    def parse(text: str):
+        try:
+            value = convert(text)
+        except ValueError:
+            value = None
+        if value is None or not accept(value):
+            raise argparse.ArgumentTypeError(f"invalid value {text!r}: {fix}")
+        return value
+
+    return parse
 
 
-def _non_negative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"invalid value {text!r}: give 0 (skip) or more")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = 0.0
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"invalid value {text!r}: give a positive number")
-    return value
+_positive_int = _number_type(int, lambda v: v >= 1, "give a positive integer")
+_non_negative_int = _number_type(int, lambda v: v >= 0, "give 0 (skip) or more")
+_positive_float = _number_type(
+    float, lambda v: v > 0 and v != float("inf"), "give a positive number"
+)
 
 
 def _fraction(text: str) -> float:
@@ -243,13 +234,6 @@ def _check_impl(impl: str) -> None:
             _fail(
                 f"--impl warp: warp is not importable ({e}); pip install warp-lang, or --impl jax"
             )
-
-
-def _enable_compilation_cache() -> str:
-    # JAX reads JAX_COMPILATION_CACHE_DIR itself; only without it do we pick the directory.
-    if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
-        jax.config.update("jax_compilation_cache_dir", str(CACHE_DIR))
-    return str(jax.config.jax_compilation_cache_dir)
 
 
 def compile_and_warm(fn: Callable[[jax.Array], jax.Array]) -> tuple[Callable, float]:
@@ -600,9 +584,9 @@ def environment_info(argv: Sequence[str], cache_dir: str) -> dict[str, Any]:
     return {
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "command": f"{PROG} {shlex.join(argv)}".strip(),
-        "versions": {
-            pkg: metadata.version(pkg) for pkg in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "brax")
-        },
+        "versions": package_versions(
+            ("jax", "jaxlib", "mujoco", "mujoco-mjx", "brax"), python=False
+        ),
         "device": {"platform": device.platform, "device_kind": device.device_kind},
         "cpu_count": os.cpu_count(),
         "compilation_cache_dir": cache_dir,
@@ -712,7 +696,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = parse_args(argv)
     _check_impl(args.impl)
-    cache_dir = _enable_compilation_cache()
+    cache_dir = enable_compile_cache()
     env = make_env(args.tool)
     if args.impl != "jax":
         env.unwrapped.mjx_model = mjx.put_model(env.mj_model, impl=args.impl)

@@ -45,6 +45,13 @@ from typing import Any
 import numpy as np
 
 from mjx_toolgym import obs as obs_lib
+from mjx_toolgym._cli import (
+    UsageError,
+    atomic_write,
+    enable_compile_cache,
+    one_line_parser,
+    package_versions,
+)
 from mjx_toolgym.baselines import BASELINE_LABELS, BASELINES, make_baseline
 from mjx_toolgym.tasks import MOVING_GRASP, TOOLS, make_task_config, moving_grasp, tool_spec
 
@@ -80,10 +87,6 @@ Controller = Callable[[Any], Any]
 Episode = dict[str, np.ndarray]
 
 
-class UsageError(ValueError):
-    """A user error: printed as one line, exit code 2."""
-
-
 def eval_episodes(tool: str, count: int, **task_overrides: Any) -> list[Episode]:
     """The first `count` evaluation instances of `tool` (see the module docstring).
 
@@ -101,13 +104,14 @@ def eval_episodes(tool: str, count: int, **task_overrides: Any) -> list[Episode]
     spec = tool_spec(tool)
     config = make_task_config(**task_overrides)
     offset = tooltip_offset(load_model(tool))
+    use_grasp = moving_grasp(config)
     episodes = []
     for env_index in range(math.ceil(count / INSTANCES_PER_ENV)):
         seed = np.random.SeedSequence([EVAL_ROOT, TOOLS.index(tool), env_index])
         uniforms = np.random.default_rng(seed).random(
             (INSTANCES_PER_ENV, obs_lib.NUM_EPISODE_UNIFORMS)
         )
-        if moving_grasp(config):
+        if use_grasp:
             # A stream of its own, so the fixed-grasp instances stay the same instances.
             grasp_seed = np.random.SeedSequence([EVAL_ROOT, TOOLS.index(tool), env_index, 1])
             grasp_u = np.random.default_rng(grasp_seed).random(
@@ -117,7 +121,7 @@ def eval_episodes(tool: str, count: int, **task_overrides: Any) -> list[Episode]
             episode = obs_lib.episode_from_uniforms(np, u, spec, config, offset)
             episode["grasp"] = (
                 obs_lib.grasp_from_uniforms(np, grasp_u[row], config)
-                if moving_grasp(config)
+                if use_grasp
                 else np.zeros(3)
             )
             episodes.append({k: np.asarray(v, np.float64) for k, v in episode.items()})
@@ -312,16 +316,9 @@ class Job:
     task_overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
 
 
-class _OneLineParser(argparse.ArgumentParser):
-    """argparse whose errors raise `UsageError` (one line, exit 2) instead of a usage dump."""
-
-    def error(self, message: str):
-        raise UsageError(message)
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The CLI's argument parser."""
-    parser = _OneLineParser(
+    parser = one_line_parser(
         prog=PROG,
         description="Evaluate exported SAC policies and the PC / PC+Prior baselines with the "
         "paper's protocol (100 instances per policy seed, 300 per baseline).",
@@ -589,27 +586,6 @@ def plot_success(rows: Sequence[Mapping[str, Any]], path: Path) -> None:
     fig.savefig(path, dpi=120)
 
 
-def _atomic_write(path: Path, data: str | bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    if isinstance(data, str):
-        tmp.write_text(data)
-    else:
-        tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
-def _versions() -> dict[str, str]:
-    from importlib.metadata import PackageNotFoundError, version
-
-    found = {"python": platform.python_version()}
-    for name in ("mjx_toolgym", "mujoco", "mujoco-mjx", "jax", "numpy"):
-        try:
-            found[name] = version(name)
-        except PackageNotFoundError:
-            found[name] = "not installed"
-    return found
-
-
 def write_results(out: Path, rows: Sequence[Mapping[str, Any]], argv: Sequence[str]) -> str:
     """Writes the four `RESULT_FILES` into `out`; returns the Markdown table."""
     out.mkdir(parents=True, exist_ok=True)
@@ -624,13 +600,13 @@ def write_results(out: Path, rows: Sequence[Mapping[str, Any]], argv: Sequence[s
         f"(policy) or a block of {POLICY_INSTANCES} instances (baseline). Errors are the final "
         "true-tooltip errors, length the control steps taken.\n\n"
     )
-    _atomic_write(out / "results.md", header + table + "\n")
-    _atomic_write(out / "results.csv", csv_text(rows))
+    atomic_write(out / "results.md", header + table + "\n")
+    atomic_write(out / "results.csv", csv_text(rows))
     record = {
         "command": command,
         "date": date,
         "device": device,
-        "versions": _versions(),
+        "versions": package_versions(("mjx_toolgym", "mujoco", "mujoco-mjx", "jax", "numpy")),
         "protocol": {
             "eval_root": EVAL_ROOT,
             "instances_per_env": INSTANCES_PER_ENV,
@@ -643,22 +619,11 @@ def write_results(out: Path, rows: Sequence[Mapping[str, Any]], argv: Sequence[s
         "tool_means": tool_means(rows),
         "sim_gaps": sim_gaps(rows),
     }
-    _atomic_write(out / "results.json", json.dumps(record, indent=1))
+    atomic_write(out / "results.json", json.dumps(record, indent=1))
     tmp = out / ".success_bars.png.tmp.png"
     plot_success(rows, tmp)
     os.replace(tmp, out / "success_bars.png")
     return table
-
-
-def _enable_compile_cache() -> None:
-    import jax
-
-    if not jax.config.jax_compilation_cache_dir:
-        cache = os.environ.get(
-            "JAX_COMPILATION_CACHE_DIR", str(Path.home() / ".cache" / "mjx_toolgym" / "jax")
-        )
-        jax.config.update("jax_compilation_cache_dir", cache)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -673,7 +638,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{PROG}: error: {err}", file=sys.stderr)
         return 2
     if "mjx" in physics:
-        _enable_compile_cache()
+        enable_compile_cache()
     rows = []
     for job in jobs:
         results = evaluate_method(

@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from mjx_toolgym._cli import package_versions
+
 FORMAT = "mjx_toolgym.policy"
 FORMAT_VERSION = 1
 
@@ -34,18 +36,6 @@ def _dense_layers(actor_params: Any) -> list[tuple[np.ndarray, np.ndarray]]:
         (np.asarray(mlp[n]["kernel"], np.float32), np.asarray(mlp[n]["bias"], np.float32))
         for n in names
     ]
-
-
-def _versions() -> dict[str, str]:
-    from importlib.metadata import PackageNotFoundError, version
-
-    found = {}
-    for name in ("mjx_toolgym", "jax", "flax", "mujoco", "mujoco-mjx", "numpy"):
-        try:
-            found[name] = version(name)
-        except PackageNotFoundError:
-            found[name] = "not installed"
-    return found
 
 
 def export_policy(path: str | Path, actor_params: Any, normalizer: Any, config: Any) -> Path:
@@ -85,7 +75,9 @@ def export_policy(path: str | Path, actor_params: Any, normalizer: Any, config: 
         "train_config": {
             k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()
         },
-        "versions": _versions(),
+        "versions": package_versions(
+            ("mjx_toolgym", "jax", "flax", "mujoco", "mujoco-mjx", "numpy"), python=False
+        ),
     }
     arrays = {f"kernel_{i}": k for i, (k, _) in enumerate(layers)}
     arrays.update({f"bias_{i}": b for i, (_, b) in enumerate(layers)})

@@ -51,6 +51,8 @@ from typing import Any
 
 import numpy as np
 
+from mjx_toolgym._cli import UsageError, one_line_parser
+
 FOLLOW = "follow"
 CAMERAS = (FOLLOW, "closeup", "overview")
 """`follow` tracks the tool and the target (`follow_camera`); the others are the model's."""
@@ -101,10 +103,6 @@ REST_POS = 0.001
 REST_YAW = math.radians(1.0)
 FINAL_HOLD_S = 1.0
 """How long a video holds each episode's last frame, so the outcome can be seen."""
-
-
-class UsageError(ValueError):
-    """A user error: printed as one line, exit code 2."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -847,13 +845,7 @@ def failure_gallery(
 
 def build_parser():
     """The argparse parser of `python -m mjx_toolgym.render`; its errors raise `UsageError`."""
-    import argparse
-
-    class Parser(argparse.ArgumentParser):
-        def error(self, message: str):
-            raise UsageError(message)
-
-    parser = Parser(
+    parser = one_line_parser(
         prog="python -m mjx_toolgym.render",
         description="Render episodes (or a gallery of failures) of a policy in classic MuJoCo.",
     )

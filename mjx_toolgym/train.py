@@ -13,7 +13,6 @@ import dataclasses
 import datetime
 import json
 import os
-import platform
 import sys
 import time
 import tomllib
@@ -21,14 +20,17 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from mjx_toolgym._cli import (
+    UsageError,
+    atomic_write,
+    enable_compile_cache,
+    one_line_parser,
+    package_versions,
+)
 from mjx_toolgym.sac.trainer import TrainConfig, make_train_config
 
 CONFIG_FILE_NAME = "config.json"
 CLI_ONLY = ("run_dir", "resume", "config")
-
-
-class UsageError(ValueError):
-    """A user error: printed as one line, exit code 2."""
 
 
 def default_run_dir(config: TrainConfig) -> Path:
@@ -73,17 +75,6 @@ def load_config_file(path: str) -> dict[str, Any]:
     return values
 
 
-def _one_line_parser(**kwargs):
-    """An argparse parser whose errors raise `UsageError` (one line, exit 2), not a usage dump."""
-    import argparse
-
-    class OneLineParser(argparse.ArgumentParser):
-        def error(self, message: str):
-            raise UsageError(f"{message}; see python -m mjx_toolgym.train --help")
-
-    return OneLineParser(**kwargs)
-
-
 def _flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
@@ -93,7 +84,8 @@ def build_parser(defaults: TrainConfig):
     import argparse
 
     docs = _field_docs()
-    parser = _one_line_parser(
+    parser = one_line_parser(
+        hint="; see python -m mjx_toolgym.train --help",
         prog="python -m mjx_toolgym.train",
         description="Train SAC on a ToolGym task in MJX.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
@@ -169,30 +161,19 @@ def parse_args(argv: Sequence[str]) -> tuple[TrainConfig, Path, bool, dict[str, 
     return config, run_dir, args.resume, {"config_file": known.config}
 
 
-def package_versions() -> dict[str, str]:
-    """Versions of the packages a run depends on."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    names = (
-        "mjx_toolgym",
-        "jax",
-        "jaxlib",
-        "mujoco",
-        "mujoco-mjx",
-        "flax",
-        "optax",
-        "orbax-checkpoint",
-        "brax",
-        "numpy",
-    )
-    found = {}
-    for name in names:
-        try:
-            found[name] = version(name)
-        except PackageNotFoundError:
-            found[name] = "not installed"
-    found["python"] = platform.python_version()
-    return found
+RUN_PACKAGES = (
+    "mjx_toolgym",
+    "jax",
+    "jaxlib",
+    "mujoco",
+    "mujoco-mjx",
+    "flax",
+    "optax",
+    "orbax-checkpoint",
+    "brax",
+    "numpy",
+)
+"""The packages whose versions a run records."""
 
 
 def config_record(config: TrainConfig) -> dict[str, Any]:
@@ -314,9 +295,9 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
 
     from mjx_toolgym.sac import checkpoint
     from mjx_toolgym.sac.logger import MetricsLogger
-    from mjx_toolgym.sac.trainer import eval_keys, make_train_fns
+    from mjx_toolgym.sac.trainer import eval_keys, make_train_fns, nonfinite_metrics
 
-    _enable_compile_cache(jax)
+    enable_compile_cache()
     check_run_dir(run_dir, config, resume)
     from mjx_toolgym.sac import parallel
 
@@ -353,11 +334,11 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
         record = {
             "config": config_record(config),
             "config_file": extra.get("config_file"),
-            "versions": package_versions(),
+            "versions": package_versions(RUN_PACKAGES),
             "device": f"{device.platform} ({device.device_kind})",
             "started": datetime.datetime.now().isoformat(timespec="seconds"),
         }
-        _atomic_write(run_dir / CONFIG_FILE_NAME, json.dumps(record, indent=2))
+        atomic_write(run_dir / CONFIG_FILE_NAME, json.dumps(record, indent=2))
     logger = MetricsLogger(run_dir, resume=resume, start_epoch=start_epoch)
 
     total_epochs = config.num_epochs
@@ -382,8 +363,8 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
                 for k, v in evaluate_fn(state.actor_params, state.normalizer, held_out).items()
             }
             metrics.update(eval_metrics)
-        if not all(map(_finite, metrics.values())) or not metrics["params_finite"]:
-            bad = [k for k, v in metrics.items() if not _finite(v)] or ["parameters"]
+        bad = nonfinite_metrics(metrics)
+        if bad:
             latest = manager.latest_epoch()
             raise RuntimeError(
                 f"training diverged at epoch {epoch + 1} (env steps up to "
@@ -441,7 +422,7 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
         "env_steps": int(state.env_steps),
         "wall_s": time.time() - compile_start,
     }
-    _atomic_write(run_dir / "final_eval.json", json.dumps(summary, indent=2))
+    atomic_write(run_dir / "final_eval.json", json.dumps(summary, indent=2))
     print(
         f"done: held-out success {eval_metrics.get('eval_success', float('nan')):.1%} on "
         f"{config.eval_episodes} episodes (pos error "
@@ -452,16 +433,6 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
         flush=True,
     )
     return summary
-
-
-def _finite(value: float) -> bool:
-    return value == value and value not in (float("inf"), float("-inf"))
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def _request_deterministic_ops() -> None:
@@ -480,14 +451,6 @@ def _request_deterministic_ops() -> None:
             "processes only",
             file=sys.stderr,
         )
-
-
-def _enable_compile_cache(jax) -> None:
-    cache = os.environ.get(
-        "JAX_COMPILATION_CACHE_DIR", str(Path.home() / ".cache" / "mjx_toolgym" / "jax")
-    )
-    jax.config.update("jax_compilation_cache_dir", cache)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -28,11 +28,12 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from mjx_toolgym._cli import enable_compile_cache
 from mjx_toolgym.export import export_policy
 from mjx_toolgym.sac import checkpoint, trainer
 from mjx_toolgym.sac.logger import MetricsLogger
 from mjx_toolgym.tasks import TOOLS
-from mjx_toolgym.train import _enable_compile_cache, config_record, load_config_file
+from mjx_toolgym.train import config_record, load_config_file
 
 QUICK = dict(
     num_envs=16,
@@ -104,9 +105,11 @@ def train_unit(config: trainer.TrainConfig, seeds: list[int], unit_dir: Path) ->
         if last or (config.eval_every and (epoch + 1) % config.eval_every == 0):
             metrics = {**metrics, **evaluate_fn(state.actor_params, state.normalizer, held_out)}
         metrics = jax.device_get(metrics)
-        if not all(bool(jnp.all(jnp.isfinite(v))) for v in metrics.values()):
+        bad = trainer.nonfinite_metrics(metrics)
+        if bad:
             raise RuntimeError(
-                f"{unit_dir.name}: training diverged at epoch {epoch + 1}; the last good "
+                f"{unit_dir.name}: training diverged at epoch {epoch + 1} (non-finite "
+                f"{', '.join(bad)}); the last good "
                 f"checkpoint {manager.latest_epoch()} is left untouched"
             )
         env_steps = jax.device_get(state.env_steps)
@@ -190,7 +193,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--eval-episodes", type=int, help="cut the protocol's instance counts")
     parser.add_argument("--skip-eval", action="store_true", help="train only")
     args = parser.parse_args(argv)
-    _enable_compile_cache(jax)
+    enable_compile_cache()
     base = dict(QUICK) if args.quick else load_config_file(args.config)
     if args.total_steps:
         base["total_steps"] = args.total_steps

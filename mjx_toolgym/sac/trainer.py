@@ -223,6 +223,21 @@ class TrainFns:
     env: Any = flax.struct.field(pytree_node=False)
 
 
+def nonfinite_metrics(metrics: dict[str, Any]) -> list[str]:
+    """Names of the epoch metrics that say the learner diverged (empty: all is well).
+
+    A metric counts if any of its values is non-finite; the `params_finite` flag counts as
+    "parameters" when it is 0 anywhere (a blow-up that has not reached the losses yet).
+    Works on host arrays or floats, one run or a leading axis of seeds.
+    """
+    import numpy as np
+
+    bad = [k for k, v in metrics.items() if not np.all(np.isfinite(np.asarray(v)))]
+    if "params_finite" in metrics and not np.all(np.asarray(metrics["params_finite"])):
+        bad.append("parameters")
+    return bad
+
+
 def _all_finite(tree: Any) -> jax.Array:
     """True where every leaf of `tree` is finite."""
     leaves = [jnp.all(jnp.isfinite(leaf)) for leaf in jax.tree_util.tree_leaves(tree)]
