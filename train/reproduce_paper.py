@@ -186,6 +186,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tools", nargs="+", default=list(TOOLS), choices=TOOLS)
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--total-steps", type=int, help="env steps per seed (overrides)")
+    parser.add_argument("--eval-every", type=int, help="held-out evaluation every N epochs")
     parser.add_argument("--moving-grasp", action="store_true", help="add the moving-grasp grid")
     parser.add_argument("--only-moving-grasp", action="store_true", help="only that grid")
     parser.add_argument("--runs-dir", default="runs/paper", help="where runs are saved")
@@ -197,6 +198,8 @@ def main(argv: list[str] | None = None) -> int:
     base = dict(QUICK) if args.quick else load_config_file(args.config)
     if args.total_steps:
         base["total_steps"] = args.total_steps
+    if args.eval_every is not None:
+        base["eval_every"] = args.eval_every
     grasps = [True] if args.only_moving_grasp else [False, True] if args.moving_grasp else [False]
     runs_dir = Path(args.runs_dir)
     units = []
