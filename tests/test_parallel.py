@@ -30,9 +30,9 @@ SCRIPT = textwrap.dedent(
 
     one, one_metrics = run(1)
     four, four_metrics = run(4)
-    assert four.replay.data.obs.sharding.num_devices == 4
-    assert len(four.replay.data.obs.addressable_shards) == 4
-    assert four.replay.data.obs.addressable_shards[0].data.shape[0] == 512 // 4
+    assert four.replay.rows.sharding.num_devices == 4
+    assert len(four.replay.rows.addressable_shards) == 4
+    assert four.replay.rows.addressable_shards[0].data.shape[0] == 512 // 4
     assert four.env_state.obs.addressable_shards[0].data.shape[0] == 8 // 4
     assert int(four.grad_steps) == int(one.grad_steps) > 0
     for a, b in zip(jax.tree_util.tree_leaves(one.actor_params),

@@ -251,6 +251,36 @@ def test_replay_insert_is_jittable():
     assert (int(state.insert_pos), int(state.size)) == (2, 4)
 
 
+def test_replay_packs_one_array_and_unpacks_exactly():
+    batch = Transition(
+        obs=jnp.arange(3 * OBS_SIZE, dtype=jnp.float32).reshape(3, OBS_SIZE),
+        action=-jnp.arange(3 * ACTION_SIZE, dtype=jnp.float32).reshape(3, ACTION_SIZE),
+        reward=jnp.array([0.5, -1.5, 2.0]),
+        next_obs=100 + jnp.arange(3 * OBS_SIZE, dtype=jnp.float32).reshape(3, OBS_SIZE),
+        terminated=jnp.array([1.0, 0.0, 0.0]),
+        truncated=jnp.array([0.0, 1.0, 0.0]),
+    )
+    state = insert(init_replay(4, OBS_SIZE, ACTION_SIZE), batch)
+    # One data array is what makes a gradient step's sample a single gather.
+    assert [x.shape for x in jax.tree.leaves(state) if x.ndim] == [
+        (4, 2 * OBS_SIZE + ACTION_SIZE + 3)
+    ]
+    for name in ("obs", "action", "reward", "next_obs", "terminated", "truncated"):
+        np.testing.assert_array_equal(getattr(state.data, name)[:3], getattr(batch, name))
+    # Sampling a full buffer of distinct rows returns whole rows, never mixed fields.
+    drawn = sample(state, jax.random.PRNGKey(0), 64)
+    rows = np.asarray(drawn.reward)
+    for i, reward in enumerate([0.5, -1.5, 2.0, 0.0]):
+        picked = rows == reward
+        if picked.any():
+            np.testing.assert_array_equal(
+                np.asarray(drawn.obs)[picked][0], np.asarray(state.data.obs)[i]
+            )
+            np.testing.assert_array_equal(
+                np.asarray(drawn.next_obs)[picked][0], np.asarray(state.data.next_obs)[i]
+            )
+
+
 def test_replay_sizes_and_errors():
     state = init_replay(7, 11, 4)
     assert buffer_nbytes(7, 11, 4) == sum(x.nbytes for x in jax.tree.leaves(state.data))

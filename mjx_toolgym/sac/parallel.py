@@ -97,9 +97,7 @@ def state_shardings(state: Any, mesh: Mesh) -> Any:
     return everything.replace(
         env_state=jax.tree_util.tree_map(lambda _: split, state.env_state),
         episode_return=split,
-        replay=everything.replay.replace(
-            data=jax.tree_util.tree_map(lambda _: split, state.replay.data)
-        ),
+        replay=everything.replay.replace(rows=split),
     )
 
 

@@ -39,22 +39,68 @@ class Transition:
 
 @struct.dataclass
 class ReplayState:
-    """The ring buffer.
+    """The ring buffer, every field of a transition packed side by side in one array.
+
+    One array rather than one per field: each gradient step then samples with a single
+    gather (and each env step inserts with a single scatter) instead of six, and on a GPU a
+    gradient step of these small networks is bound by how many kernels it launches.
 
     Attributes:
-      data: a `Transition` whose leaves have a leading axis of `capacity`.
+      rows: `(capacity, 2 * obs_size + action_size + 3)` float32; each row is
+        `[obs, action, reward, next_obs, terminated, truncated]`.
       insert_pos: the row the next insert starts at (int32 scalar).
       size: how many rows hold data (int32 scalar, at most `capacity`).
+      obs_size: dimension of the observation (static).
+      action_size: dimension of the action (static).
     """
 
-    data: Transition
+    rows: jax.Array
     insert_pos: jax.Array
     size: jax.Array
+    obs_size: int = struct.field(pytree_node=False, default=0)
+    action_size: int = struct.field(pytree_node=False, default=0)
+
+    @property
+    def data(self) -> Transition:
+        """Every row as a `Transition` (leading axis `capacity`)."""
+        return unpack(self.rows, self.obs_size, self.action_size)
+
+
+def row_width(obs_size: int, action_size: int) -> int:
+    """Floats per packed row: two observations, an action and three scalars."""
+    return 2 * obs_size + action_size + 3
 
 
 def buffer_nbytes(capacity: int, obs_size: int, action_size: int) -> int:
-    """Bytes of the buffer's data arrays: two observations, an action and three scalars a row."""
-    return capacity * _FLOAT32_BYTES * (2 * obs_size + action_size + 3)
+    """Bytes of the buffer's data array."""
+    return capacity * _FLOAT32_BYTES * row_width(obs_size, action_size)
+
+
+def pack(batch: Transition) -> jax.Array:
+    """`batch` (leading axis n) as `(n, row_width)` float32 rows, in `ReplayState.rows` order."""
+    columns = (
+        batch.obs,
+        batch.action,
+        batch.reward[:, None],
+        batch.next_obs,
+        batch.terminated[:, None],
+        batch.truncated[:, None],
+    )
+    return jnp.concatenate([c.astype(jnp.float32) for c in columns], axis=1)
+
+
+def unpack(rows: jax.Array, obs_size: int, action_size: int) -> Transition:
+    """The inverse of `pack`: `(n, row_width)` rows as a `Transition`."""
+    a = obs_size
+    b = a + action_size
+    return Transition(
+        obs=rows[:, :a],
+        action=rows[:, a:b],
+        reward=rows[:, b],
+        next_obs=rows[:, b + 1 : b + 1 + obs_size],
+        terminated=rows[:, b + 1 + obs_size],
+        truncated=rows[:, b + 2 + obs_size],
+    )
 
 
 def init_replay(capacity: int, obs_size: int, action_size: int) -> ReplayState:
@@ -73,20 +119,18 @@ def init_replay(capacity: int, obs_size: int, action_size: int) -> ReplayState:
     """
     if capacity <= 0:
         raise ValueError(f"replay capacity must be positive, got {capacity}")
-    data = Transition(
-        obs=jnp.zeros((capacity, obs_size), jnp.float32),
-        action=jnp.zeros((capacity, action_size), jnp.float32),
-        reward=jnp.zeros((capacity,), jnp.float32),
-        next_obs=jnp.zeros((capacity, obs_size), jnp.float32),
-        terminated=jnp.zeros((capacity,), jnp.float32),
-        truncated=jnp.zeros((capacity,), jnp.float32),
-    )
     zero = jnp.zeros((), jnp.int32)
-    return ReplayState(data=data, insert_pos=zero, size=zero)
+    return ReplayState(
+        rows=jnp.zeros((capacity, row_width(obs_size, action_size)), jnp.float32),
+        insert_pos=zero,
+        size=zero,
+        obs_size=obs_size,
+        action_size=action_size,
+    )
 
 
 def _capacity(state: ReplayState) -> int:
-    return state.data.reward.shape[0]
+    return state.rows.shape[0]
 
 
 def insert(state: ReplayState, batch: Transition) -> ReplayState:
@@ -108,11 +152,8 @@ def insert(state: ReplayState, batch: Transition) -> ReplayState:
     if n > capacity:
         raise ValueError(f"cannot insert {n} transitions into a buffer of capacity {capacity}")
     idx = (state.insert_pos + jnp.arange(n, dtype=jnp.int32)) % capacity
-    data = jax.tree.map(
-        lambda rows, new: rows.at[idx].set(new.astype(rows.dtype)), state.data, batch
-    )
-    return ReplayState(
-        data=data,
+    return state.replace(
+        rows=state.rows.at[idx].set(pack(batch)),
         insert_pos=(state.insert_pos + n) % capacity,
         size=jnp.minimum(state.size + n, capacity),
     )
@@ -130,7 +171,7 @@ def sample(state: ReplayState, key: jax.Array, batch_size: int) -> Transition:
       A `Transition` with leading axis `batch_size`.
     """
     idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(state.size, 1))
-    return jax.tree.map(lambda rows: rows[idx], state.data)
+    return unpack(state.rows[idx], state.obs_size, state.action_size)
 
 
 def check_fits(
