@@ -193,7 +193,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="results/paper", help="where results are written")
     parser.add_argument("--eval-episodes", type=int, help="cut the protocol's instance counts")
     parser.add_argument("--skip-eval", action="store_true", help="train only")
+    parser.add_argument(
+        "--eval-only",
+        action="store_true",
+        help="train nothing: evaluate the finished units found in --runs-dir (e.g. trained on "
+        "a GPU and copied here), and list the unfinished ones",
+    )
     args = parser.parse_args(argv)
+    if args.eval_only and args.skip_eval:
+        print("error: --eval-only and --skip-eval exclude each other: drop one", file=sys.stderr)
+        return 2
     enable_compile_cache()
     base = dict(QUICK) if args.quick else load_config_file(args.config)
     if args.total_steps:
@@ -213,7 +222,17 @@ def main(argv: list[str] | None = None) -> int:
                     print(f"error: {err}", file=sys.stderr)
                     return 2
                 unit_dir = runs_dir / unit_name(tool, anchor, moving)
+                if args.eval_only:
+                    done = unit_dir / "done.json"
+                    if done.is_file():
+                        units.append(json.loads(done.read_text()))
+                    else:
+                        print(f"{unit_dir.name}: not trained yet (no {done}), left out")
+                    continue
                 units.append(train_unit(config, args.seeds, unit_dir))
+    if not units:
+        print(f"error: no finished unit under {runs_dir}: train first", file=sys.stderr)
+        return 2
     summary = Path(args.out) / "training.json"
     summary.parent.mkdir(parents=True, exist_ok=True)
     summary.write_text(json.dumps(units, indent=2))

@@ -1,0 +1,61 @@
+"""train/reproduce_paper.py end to end at CPU sizes: train a unit, skip it, evaluate it."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "train" / "reproduce_paper.py"
+
+
+@pytest.fixture(scope="module")
+def reproduce():
+    spec = importlib.util.spec_from_file_location("reproduce_paper", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_bad_options_exit_2_before_anything_runs(reproduce, tmp_path, capsys):
+    runs = tmp_path / "runs"
+    assert reproduce.main(["--eval-only", "--skip-eval", "--runs-dir", str(runs)]) == 2
+    assert "exclude each other" in capsys.readouterr().err
+    assert reproduce.main(["--eval-only", "--runs-dir", str(runs), "--out", str(tmp_path)]) == 2
+    assert "no finished unit" in capsys.readouterr().err
+    assert not runs.exists()
+
+
+@pytest.mark.slow
+def test_trains_seeds_together_skips_finished_units_and_evaluates(reproduce, tmp_path, capsys):
+    runs, out = tmp_path / "runs", tmp_path / "results"
+    common = ["--quick", "--tools", "normal_wrench", "--seeds", "0", "1"]
+    common += ["--runs-dir", str(runs), "--out", str(out)]
+    assert reproduce.main([*common, "--skip-eval", "--total-steps", "1600"]) == 0
+    anchor = runs / "normal_wrench_anchor"
+    done = json.loads((anchor / "done.json").read_text())
+    assert done["seeds"] == [0, 1] and done["env_steps_per_seed"] == 1600
+    assert len(done["final_eval"]["eval_success"]) == 2
+    first = {seed: np.load(anchor / f"seed{seed}" / "policy.npz") for seed in (0, 1)}
+    # Two seeds trained in one vmapped program still get their own networks.
+    weights = [k for k in first[0].files if np.asarray(first[0][k]).ndim == 2][0]
+    assert not np.array_equal(first[0][weights], first[1][weights])
+    assert (runs / "normal_wrench_noanchor" / "done.json").is_file()
+    for seed in (0, 1):
+        rows = (anchor / f"seed{seed}" / "metrics.jsonl").read_text().splitlines()
+        assert [json.loads(r)["env_steps"] for r in rows] == [800, 1600]
+    capsys.readouterr()
+
+    assert reproduce.main([*common, "--skip-eval", "--total-steps", "1600"]) == 0
+    assert capsys.readouterr().out.count("done already, skipping") == 2
+
+    assert reproduce.main([*common, "--eval-only", "--eval-episodes", "2"]) == 0
+    table = json.loads((out / "paper" / "results.json").read_text())
+    text = json.dumps(table)
+    for method in ("SAC", "PC", "PC+Prior"):
+        assert f'"{method}"' in text
+    assert (out / "paper" / "success_bars.png").is_file()
+    assert len(json.loads((out / "training.json").read_text())) == 2
