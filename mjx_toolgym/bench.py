@@ -210,7 +210,17 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         default=None,
         help="time-to-threshold: wall-time budget per trainer",
     )
+    train.add_argument(
+        "--train-skip-throughput",
+        action="store_true",
+        help="time-to-threshold only: skip the matched throughput epochs of both trainers",
+    )
     args = parser.parse_args(argv)
+    if args.train_skip_throughput and args.train_seconds is None:
+        _fail(
+            "--train-skip-throughput leaves nothing to run without time-to-threshold: add "
+            "--train-success-threshold and --train-seconds, or drop it"
+        )
     if (args.train_success_threshold is None) != (args.train_seconds is None):
         _fail("--train-success-threshold and --train-seconds go together: give both or neither")
     if args.train_seconds is not None and not args.train:
@@ -560,11 +570,10 @@ def _brax_to_threshold(
 def bench_train(tool: str, args: argparse.Namespace) -> dict[str, Any]:
     """The `--train` section: both trainers' throughput, then optional time-to-threshold."""
     settings = train_settings(args)
-    section = {
-        "settings": settings,
-        "project": bench_project_sac(tool, settings),
-        "brax": bench_brax_sac(tool, settings),
-    }
+    section: dict[str, Any] = {"settings": settings}
+    if not args.train_skip_throughput:
+        section["project"] = bench_project_sac(tool, settings)
+        section["brax"] = bench_brax_sac(tool, settings)
     if args.train_success_threshold is not None:
         threshold, seconds = args.train_success_threshold, args.train_seconds
         section["time_to_threshold"] = {
@@ -641,12 +650,17 @@ def train_table(train: dict[str, Any]) -> list[str]:
         f"{cfg['grad_steps_per_env_step']} gradient steps per env step, hidden {cfg['hidden']}, "
         f"lr {cfg['lr']:g}, discount {cfg['discount']:g}, epochs of {cfg['steps_per_epoch']} "
         f"env steps ({cfg['timed_epochs']} timed)",
-        "",
-        "| trainer | epoch compile_s | steady epoch_s | env steps/s | gradient steps/s | "
-        "first eval_s |",
-        "|---|---:|---:|---:|---:|---:|",
     ]
+    if "project" in train:
+        lines += [
+            "",
+            "| trainer | epoch compile_s | steady epoch_s | env steps/s | gradient steps/s | "
+            "first eval_s |",
+            "|---|---:|---:|---:|---:|---:|",
+        ]
     for name, label in (("project", "project SAC"), ("brax", "brax SAC")):
+        if name not in train:
+            continue
         row = train[name]
         lines.append(
             f"| {label} | {_fmt_s(row['epoch_compile_s'])} | {row['epoch_s']:.3f} | "

@@ -84,9 +84,29 @@ def test_small_train_run_writes_both_trainers(tmp_path, monkeypatch):
     assert "| project SAC |" in table and "| brax SAC |" in table
 
 
+def test_threshold_only_run_skips_throughput_and_stops_on_time(tmp_path, monkeypatch):
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", jax.config.jax_compilation_cache_dir)
+    argv = ["--num-envs", "2", "--steps", "3", "--classic-steps", "50", "--repeats", "1"]
+    argv += [*TRAIN_ARGV, "--train-skip-throughput"]
+    argv += ["--train-success-threshold", "1", "--train-seconds", "0.5"]
+    assert bench.main([*argv, "--out", str(tmp_path)]) == 0
+    train = json.loads((tmp_path / "bench_normal_wrench_jax.json").read_text())["train"]
+    assert "project" not in train and "brax" not in train
+    ttt = train["time_to_threshold"]
+    for name in ("project", "brax"):
+        # A tiny run never reaches 100% held-out success: each stops at its first evaluation
+        # past the half-second budget, with the success it measured there.
+        assert ttt[name]["stopped"] == "time" and ttt[name]["threshold_s"] is None
+        assert ttt[name]["total_s"] >= 0.5 and len(ttt[name]["evals"]) >= 1
+        assert 0 <= ttt[name]["final_eval_success"] <= 1
+    table = (tmp_path / "bench_normal_wrench_jax.md").read_text()
+    assert "steady epoch_s" not in table and "Time to held-out success >= 1" in table
+
+
 @pytest.mark.parametrize(
     "argv, flag",
     [
+        (["--train", "--train-skip-throughput"], "--train-skip-throughput"),
         (["--train", "--train-seconds", "5"], "--train-success-threshold"),
         (["--train-success-threshold", "0.5", "--train-seconds", "5"], "--train"),
         (["--train", "--train-hidden", "32,x"], "--train-hidden"),
