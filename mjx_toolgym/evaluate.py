@@ -120,9 +120,7 @@ def eval_episodes(tool: str, count: int, **task_overrides: Any) -> list[Episode]
         for row, u in enumerate(uniforms):
             episode = obs_lib.episode_from_uniforms(np, u, spec, config, offset)
             episode["grasp"] = (
-                obs_lib.grasp_from_uniforms(np, grasp_u[row], config)
-                if use_grasp
-                else np.zeros(3)
+                obs_lib.grasp_from_uniforms(np, grasp_u[row], config) if use_grasp else np.zeros(3)
             )
             episodes.append({k: np.asarray(v, np.float64) for k, v in episode.items()})
     return episodes[:count]
