@@ -52,7 +52,9 @@ def test_trains_seeds_together_skips_finished_units_and_evaluates(reproduce, tmp
     assert reproduce.main([*common, "--skip-eval", "--total-steps", "1600"]) == 0
     assert capsys.readouterr().out.count("done already, skipping") == 2
 
-    assert reproduce.main([*common, "--eval-only", "--eval-episodes", "2"]) == 0
+    # Classic MuJoCo only (the reference engine): MJX would compile every tool's env again.
+    evaluate = ["--eval-only", "--eval-episodes", "2", "--eval-physics", "mujoco"]
+    assert reproduce.main([*common, *evaluate]) == 0
     table = json.loads((out / "paper" / "results.json").read_text())
     text = json.dumps(table)
     for method in ("SAC", "PC", "PC+Prior"):

@@ -156,7 +156,13 @@ def train_unit(config: trainer.TrainConfig, seeds: list[int], unit_dir: Path) ->
     return record
 
 
-def evaluate_grid(units: list[dict[str, Any]], runs_dir: Path, out: Path, episodes: int | None):
+def evaluate_grid(
+    units: list[dict[str, Any]],
+    runs_dir: Path,
+    out: Path,
+    episodes: int | None,
+    physics: str = "both",
+):
     """Evaluates every trained policy and the baselines with `mjx_toolgym.evaluate`."""
     from mjx_toolgym import evaluate
 
@@ -168,7 +174,7 @@ def evaluate_grid(units: list[dict[str, Any]], runs_dir: Path, out: Path, episod
             for seed in unit["seeds"]:
                 argv += ["--policy", str(runs_dir / unit["unit"] / f"seed{seed}" / "policy.npz")]
         argv += ["--baseline", "pc", "--baseline", "pc_prior", "--tool", "all"]
-        argv += ["--physics", "both", "--out", str(out / ("moving_grasp" if moving else "paper"))]
+        argv += ["--physics", physics, "--out", str(out / ("moving_grasp" if moving else "paper"))]
         if moving:
             argv += ["--moving-grasp"]
         if episodes:
@@ -192,6 +198,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--runs-dir", default="runs/paper", help="where runs are saved")
     parser.add_argument("--out", default="results/paper", help="where results are written")
     parser.add_argument("--eval-episodes", type=int, help="cut the protocol's instance counts")
+    parser.add_argument(
+        "--eval-physics",
+        default="both",
+        choices=("mujoco", "mjx", "both"),
+        help="engines to evaluate on (default both: classic MuJoCo and the MJX gap)",
+    )
     parser.add_argument("--skip-eval", action="store_true", help="train only")
     parser.add_argument(
         "--eval-only",
@@ -237,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
     summary.parent.mkdir(parents=True, exist_ok=True)
     summary.write_text(json.dumps(units, indent=2))
     if not args.skip_eval:
-        evaluate_grid(units, runs_dir, Path(args.out), args.eval_episodes)
+        evaluate_grid(units, runs_dir, Path(args.out), args.eval_episodes, args.eval_physics)
     return 0
 
 
