@@ -61,16 +61,26 @@ def _seed_slice(tree: Any, index: int) -> Any:
     return jax.tree_util.tree_map(lambda x: x[index], tree)
 
 
+DONE_FILE = "done.json"
+"""A unit's record, written when its training has finished."""
+
+
+def finished_record(unit_dir: Path) -> dict[str, Any] | None:
+    """The record `train_unit` wrote when `unit_dir` finished, or None if it has not."""
+    done_file = unit_dir / DONE_FILE
+    return json.loads(done_file.read_text()) if done_file.is_file() else None
+
+
 def train_unit(config: trainer.TrainConfig, seeds: list[int], unit_dir: Path) -> dict[str, Any]:
     """Trains `config` for every seed together under vmap; resumes from `unit_dir`.
 
     Returns:
       The unit's record: env steps per seed, wall time, device, final held-out evaluation.
     """
-    done_file = unit_dir / "done.json"
-    if done_file.is_file():
+    done = finished_record(unit_dir)
+    if done is not None:
         print(f"{unit_dir.name}: done already, skipping", flush=True)
-        return json.loads(done_file.read_text())
+        return done
     fns = trainer.make_train_fns(config)
     keys = jnp.stack([jax.random.PRNGKey(seed) for seed in seeds])
     state = jax.jit(jax.vmap(fns.init))(keys)
@@ -152,7 +162,7 @@ def train_unit(config: trainer.TrainConfig, seeds: list[int], unit_dir: Path) ->
         "final_eval": final_eval,
         "finished": datetime.datetime.now().isoformat(timespec="seconds"),
     }
-    done_file.write_text(json.dumps(record, indent=2))
+    (unit_dir / DONE_FILE).write_text(json.dumps(record, indent=2))
     return record
 
 
@@ -235,11 +245,12 @@ def main(argv: list[str] | None = None) -> int:
                     return 2
                 unit_dir = runs_dir / unit_name(tool, anchor, moving)
                 if args.eval_only:
-                    done = unit_dir / "done.json"
-                    if done.is_file():
-                        units.append(json.loads(done.read_text()))
+                    done = finished_record(unit_dir)
+                    if done is None:
+                        missing = unit_dir / DONE_FILE
+                        print(f"{unit_dir.name}: not trained yet (no {missing}), left out")
                     else:
-                        print(f"{unit_dir.name}: not trained yet (no {done}), left out")
+                        units.append(done)
                     continue
                 units.append(train_unit(config, args.seeds, unit_dir))
     if not units:

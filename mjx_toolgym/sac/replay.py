@@ -41,9 +41,10 @@ class Transition:
 class ReplayState:
     """The ring buffer, every field of a transition packed side by side in one array.
 
-    One array rather than one per field: each gradient step then samples with a single
-    gather (and each env step inserts with a single scatter) instead of six, and on a GPU a
-    gradient step of these small networks is bound by how many kernels it launches.
+    One array rather than one per field: each gradient step samples with a single gather
+    (and each env step inserts with a single scatter) instead of six. On an H100 this did
+    not change training throughput measurably (docs/DESIGN.md); it keeps one leaf to shard
+    and checkpoint.
 
     Attributes:
       rows: `(capacity, 2 * obs_size + action_size + 3)` float32; each row is
@@ -57,8 +58,8 @@ class ReplayState:
     rows: jax.Array
     insert_pos: jax.Array
     size: jax.Array
-    obs_size: int = struct.field(pytree_node=False, default=0)
-    action_size: int = struct.field(pytree_node=False, default=0)
+    obs_size: int = struct.field(pytree_node=False)
+    action_size: int = struct.field(pytree_node=False)
 
     @property
     def data(self) -> Transition:
