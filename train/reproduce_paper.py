@@ -203,6 +203,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     parser.add_argument("--total-steps", type=int, help="env steps per seed (overrides)")
     parser.add_argument("--eval-every", type=int, help="held-out evaluation every N epochs")
+    parser.add_argument(
+        "--checkpoint-every", type=int, help="checkpoint every N epochs (resume loses less)"
+    )
+    parser.add_argument(
+        "--anchor",
+        default="both",
+        choices=("both", "with", "without"),
+        help="which arm of the ablation to run (default both; a device call may split them)",
+    )
     parser.add_argument("--moving-grasp", action="store_true", help="add the moving-grasp grid")
     parser.add_argument("--only-moving-grasp", action="store_true", help="only that grid")
     parser.add_argument("--runs-dir", default="runs/paper", help="where runs are saved")
@@ -231,12 +240,15 @@ def main(argv: list[str] | None = None) -> int:
         base["total_steps"] = args.total_steps
     if args.eval_every is not None:
         base["eval_every"] = args.eval_every
+    if args.checkpoint_every is not None:
+        base["checkpoint_every"] = args.checkpoint_every
+    anchors = {"both": (True, False), "with": (True,), "without": (False,)}[args.anchor]
     grasps = [True] if args.only_moving_grasp else [False, True] if args.moving_grasp else [False]
     runs_dir = Path(args.runs_dir)
     units = []
     for moving in grasps:
         for tool in args.tools:
-            for anchor in (True, False):
+            for anchor in anchors:
                 overrides = {**base, "tool": tool, "anchor": anchor, "moving_grasp": moving}
                 try:
                     config = trainer.make_train_config(**overrides)
