@@ -7,11 +7,16 @@
 # same GPU at once, each with an even share of its memory, so that one lane's XLA compile
 # (CPU-bound, tens of seconds per unit) overlaps the other's training. Units already in
 # runs/paper (carried from an earlier call) are resumed, not retrained.
+# The runs live in $GRID_RUNS (default /tmp/grid_runs), outside $OUT, so that an unfinished
+# unit's checkpoints stay on a warm machine for the next call; what comes back is one archive,
+# $OUT/runs.tgz, of everything but the checkpoints (the device returns no deep folders).
+# Unpack it here with `mkdir -p runs/paper && tar xzf runs.tgz -C runs/paper`.
 # Needs $OUT (the device tool's output folder) and the wheels' PYTHONPATH set by the caller.
 set -u
 budget=$1; shift
-mkdir -p "$OUT/runs"
-[ -d runs/paper ] && cp -r runs/paper/. "$OUT/runs/"
+runs=${GRID_RUNS:-/tmp/grid_runs}
+mkdir -p "$runs"
+[ -d runs/paper ] && cp -rn runs/paper/. "$runs/"
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt"
 
 lanes=()
@@ -27,13 +32,12 @@ for i in "${!lanes[@]}"; do
   eval "lane_args=(${lanes[$i]})"
   echo "lane $i: ${lane_args[*]} (memory fraction $fraction)" | tee -a "$OUT/grid_log_$i.txt"
   XLA_PYTHON_CLIENT_MEM_FRACTION=$fraction timeout --signal=INT "$budget" \
-    python3 train/reproduce_paper.py --runs-dir "$OUT/runs" --out "$OUT/results_$i" \
+    python3 train/reproduce_paper.py --runs-dir "$runs" --out "$OUT/results_$i" \
     --skip-eval "${lane_args[@]}" >> "$OUT/grid_log_$i.txt" 2>&1 &
   pids+=($!)
 done
 for pid in "${pids[@]}"; do wait "$pid"; done
-for unit in "$OUT"/runs/*/; do
-  [ -f "$unit/done.json" ] && rm -rf "$unit/checkpoints"
-done
-tail -n 5 "$OUT"/grid_log_*.txt
-du -sh "$OUT/runs"
+tar czf "$OUT/runs.tgz" --exclude=checkpoints -C "$runs" .
+tail -n 3 "$OUT"/grid_log_*.txt
+ls "$runs"/*/done.json
+du -sh "$OUT/runs.tgz"
