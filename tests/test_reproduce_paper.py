@@ -51,6 +51,11 @@ def test_trains_seeds_together_skips_finished_units_and_evaluates(reproduce, tmp
 
     assert reproduce.main([*common, "--skip-eval", "--total-steps", "1600"]) == 0
     assert capsys.readouterr().out.count("done already, skipping") == 2
+    # One arm of the ablation alone (a device call's lane).
+    assert reproduce.main([*common, "--skip-eval", "--anchor", "without"]) == 0
+    assert capsys.readouterr().out.count("done already, skipping") == 1
+    units = json.loads((out / "training.json").read_text())
+    assert [u["unit"] for u in units] == ["normal_wrench_noanchor"]
 
     # Classic MuJoCo only (the reference engine): MJX would compile every tool's env again.
     evaluate = ["--eval-only", "--eval-episodes", "2", "--eval-physics", "mujoco"]
