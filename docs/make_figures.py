@@ -6,6 +6,9 @@
   results/cpu/bench_cpu_2core.json)
 - img/gpu_curve_normal_wrench.png: the H100 run's return and held-out success
 - img/cpu_curve_normal_wrench.png: the 400k-step CPU run's return and held-out success
+- img/fig5_pipe_wrench.png: the paper's Fig. 5 from the H100 grid (results/gpu/grid/), every
+  seed with and without anchor: training return and held-out success against env steps
+- img/grid_success_curves.png: held-out success against env steps for all four tools
 """
 
 from __future__ import annotations
@@ -45,6 +48,81 @@ def learning_curve(metrics: Path, out: Path, title: str, x_wall: bool, eval_labe
     for a in ax:
         a.grid(alpha=0.3)
     fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+
+
+GRID = RESULTS / "gpu" / "grid"
+ARMS = (("anchor", "with anchor", "C0"), ("noanchor", "w/o anchor", "C3"))
+
+
+def _grid_seeds(tool: str, arm: str) -> list[list[dict]]:
+    unit = GRID / f"{tool}_{arm}"
+    return [_rows(path) for path in sorted(unit.glob("seed*/metrics.jsonl"))]
+
+
+def fig5(tool: str, out: Path) -> None:
+    """The paper's Fig. 5: training return and held-out success, all seeds, both arms."""
+    fig, ax = plt.subplots(1, 2, figsize=(8, 3))
+    for arm, label, color in ARMS:
+        for i, rows in enumerate(_grid_seeds(tool, arm)):
+            ended = [r for r in rows if r["episodes"] > 0]
+            evals = [r for r in rows if "eval_success" in r]
+            name = label if i == 0 else None
+            ax[0].plot(
+                [r["env_steps"] / 1e6 for r in ended],
+                [r["episode_return"] for r in ended],
+                color=color,
+                lw=1,
+                label=name,
+            )
+            ax[1].plot(
+                [r["env_steps"] / 1e6 for r in evals],
+                [100 * r["eval_success"] for r in evals],
+                "o-",
+                ms=3,
+                color=color,
+                lw=1,
+                label=name,
+            )
+    ax[0].set_ylabel("training episode return")
+    ax[1].set_ylabel("held-out success % (MJX, 1024 ep.)")
+    for a in ax:
+        a.set_xlabel("env steps per seed (millions)")
+        a.grid(alpha=0.3)
+        a.legend(fontsize=7)
+    fig.suptitle(
+        f"{tool.replace('_', ' ')}, 3 seeds per arm, 2048 envs each, one H100, 2026-12-13",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+
+
+def grid_success(out: Path) -> None:
+    """Held-out success against env steps, one panel per tool, every seed of both arms."""
+    tools = ("normal_wrench", "pipe_wrench", "ratchet_wrench", "screwdriver")
+    fig, ax = plt.subplots(1, len(tools), figsize=(12, 2.8), sharey=True)
+    for a, tool in zip(ax, tools):
+        for arm, label, color in ARMS:
+            for i, rows in enumerate(_grid_seeds(tool, arm)):
+                evals = [r for r in rows if "eval_success" in r]
+                a.plot(
+                    [r["env_steps"] / 1e6 for r in evals],
+                    [100 * r["eval_success"] for r in evals],
+                    "o-",
+                    ms=2,
+                    lw=1,
+                    color=color,
+                    label=label if i == 0 else None,
+                )
+        a.set_title(tool.replace("_", " "), fontsize=9)
+        a.set_xlabel("env steps per seed (M)")
+        a.grid(alpha=0.3)
+    ax[0].set_ylabel("held-out success % (MJX)")
+    ax[0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out, dpi=90)
     plt.close(fig)
@@ -96,6 +174,8 @@ def throughput(out: Path) -> None:
 
 def main() -> None:
     throughput(IMG / "throughput.png")
+    fig5("pipe_wrench", IMG / "fig5_pipe_wrench.png")
+    grid_success(IMG / "grid_success_curves.png")
     learning_curve(
         RESULTS / "gpu" / "normal_wrench_anchor_h100" / "metrics.jsonl",
         IMG / "gpu_curve_normal_wrench.png",
