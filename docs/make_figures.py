@@ -105,7 +105,7 @@ def grid_success(out: Path) -> None:
     """Held-out success against env steps, one panel per tool, every seed of both arms."""
     tools = ("normal_wrench", "pipe_wrench", "ratchet_wrench", "screwdriver")
     fig, ax = plt.subplots(1, len(tools), figsize=(12, 2.8), sharey=True)
-    for a, tool in zip(ax, tools):
+    for a, tool in zip(ax, tools, strict=True):
         for arm, label, color in ARMS:
             for i, rows in enumerate(_grid_seeds(tool, arm)):
                 evals = [r for r in rows if "eval_success" in r]

@@ -26,6 +26,15 @@ def test_bad_options_exit_2_before_anything_runs(reproduce, tmp_path, capsys):
     assert "exclude each other" in capsys.readouterr().err
     assert reproduce.main(["--eval-only", "--runs-dir", str(runs), "--out", str(tmp_path)]) == 2
     assert "no finished unit" in capsys.readouterr().err
+    # argparse's own errors and a bad config are one line each, naming the option.
+    assert reproduce.main(["--tools", "hammer", "--runs-dir", str(runs)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "hammer" in err and "--help" in err
+    assert reproduce.main(["--config", "no_such_config", "--runs-dir", str(runs)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--config='no_such_config'" in err and "gpu" in err
+    assert reproduce.main(["--total-steps", "-5", "--runs-dir", str(runs)]) == 2
+    assert "total_steps" in capsys.readouterr().err
     assert not runs.exists()
 
 

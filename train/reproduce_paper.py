@@ -28,7 +28,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from mjx_toolgym._cli import enable_compile_cache
+from mjx_toolgym._cli import UsageError, enable_compile_cache, one_line_parser
 from mjx_toolgym.export import export_policy
 from mjx_toolgym.sac import checkpoint, trainer
 from mjx_toolgym.sac.logger import MetricsLogger
@@ -195,8 +195,14 @@ def evaluate_grid(
             raise SystemExit(code)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python train/reproduce_paper.py", description=__doc__)
+def build_parser() -> argparse.ArgumentParser:
+    """The command line; its errors are one line (exit 2), not argparse's usage dump."""
+    parser = one_line_parser(
+        hint=" (see python train/reproduce_paper.py --help)",
+        prog="python train/reproduce_paper.py",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("--quick", action="store_true", help="CPU sizes (a smoke run)")
     parser.add_argument("--config", default="gpu", help="TOML config for the GPU sizes")
     parser.add_argument("--tools", nargs="+", default=list(TOOLS), choices=TOOLS)
@@ -230,13 +236,25 @@ def main(argv: list[str] | None = None) -> int:
         help="train nothing: evaluate the finished units found in --runs-dir (e.g. trained on "
         "a GPU and copied here), and list the unfinished ones",
     )
-    args = parser.parse_args(argv)
-    if args.eval_only and args.skip_eval:
-        print("error: --eval-only and --skip-eval exclude each other: drop one", file=sys.stderr)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Runs the grid (or evaluates it); returns the exit code, 2 for a user error."""
+    try:
+        return run(build_parser().parse_args(argv))
+    except UsageError as err:
+        print(f"error: {err}", file=sys.stderr)
         return 2
+
+
+def run(args: argparse.Namespace) -> int:
+    """Trains the grid's units that `args` names, then evaluates them (or only evaluates)."""
+    if args.eval_only and args.skip_eval:
+        raise UsageError("--eval-only and --skip-eval exclude each other: drop one")
     enable_compile_cache()
     base = dict(QUICK) if args.quick else load_config_file(args.config)
-    if args.total_steps:
+    if args.total_steps is not None:
         base["total_steps"] = args.total_steps
     if args.eval_every is not None:
         base["eval_every"] = args.eval_every
@@ -253,8 +271,7 @@ def main(argv: list[str] | None = None) -> int:
                 try:
                     config = trainer.make_train_config(**overrides)
                 except ValueError as err:
-                    print(f"error: {err}", file=sys.stderr)
-                    return 2
+                    raise UsageError(str(err)) from err
                 unit_dir = runs_dir / unit_name(tool, anchor, moving)
                 if args.eval_only:
                     done = finished_record(unit_dir)
@@ -266,8 +283,7 @@ def main(argv: list[str] | None = None) -> int:
                     continue
                 units.append(train_unit(config, args.seeds, unit_dir))
     if not units:
-        print(f"error: no finished unit under {runs_dir}: train first", file=sys.stderr)
-        return 2
+        raise UsageError(f"--runs-dir={str(runs_dir)!r} holds no finished unit: train first")
     summary = Path(args.out) / "training.json"
     summary.parent.mkdir(parents=True, exist_ok=True)
     summary.write_text(json.dumps(units, indent=2))
