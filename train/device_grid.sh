@@ -5,7 +5,8 @@
 #   bash train/device_grid.sh SECONDS [reproduce_paper.py args...] [:: more args...]
 # Each `::`-separated group of arguments is a lane: lanes run as separate processes on the
 # same GPU at once, each with an even share of its memory, so that one lane's XLA compile
-# (CPU-bound, tens of seconds per unit) overlaps the other's training. Units already in
+# (CPU-bound, tens of seconds per unit) overlaps the others' training. Lanes must name
+# disjoint units (two lanes on one unit would write the same folder). Units already in
 # runs/paper (carried from an earlier call) are resumed, not retrained.
 # The runs live in $GRID_RUNS (default /tmp/grid_runs), outside $OUT, so that an unfinished
 # unit's checkpoints stay on a warm machine for the next call; what comes back is one archive,
