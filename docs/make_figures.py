@@ -21,6 +21,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from mjx_toolgym.tasks import TOOLS  # noqa: E402
+
 RESULTS = Path("results")
 IMG = Path("docs/img")
 
@@ -62,13 +64,26 @@ def _grid_seeds(tool: str, arm: str) -> list[list[dict]]:
     return [_rows(path) for path in sorted(unit.glob("seed*/metrics.jsonl"))]
 
 
+def _held_out(ax, rows: list[dict], color: str, label: str | None, marker_size: float) -> None:
+    """One seed's held-out success (%) against env steps (millions) on `ax`."""
+    evals = [r for r in rows if "eval_success" in r]
+    ax.plot(
+        [r["env_steps"] / 1e6 for r in evals],
+        [100 * r["eval_success"] for r in evals],
+        "o-",
+        ms=marker_size,
+        lw=1,
+        color=color,
+        label=label,
+    )
+
+
 def fig5(tool: str, out: Path) -> None:
     """The paper's Fig. 5: training return and held-out success, all seeds, both arms."""
     fig, ax = plt.subplots(1, 2, figsize=(8, 3))
     for arm, label, color in ARMS:
         for i, rows in enumerate(_grid_seeds(tool, arm)):
             ended = [r for r in rows if r["episodes"] > 0]
-            evals = [r for r in rows if "eval_success" in r]
             name = label if i == 0 else None
             ax[0].plot(
                 [r["env_steps"] / 1e6 for r in ended],
@@ -77,15 +92,7 @@ def fig5(tool: str, out: Path) -> None:
                 lw=1,
                 label=name,
             )
-            ax[1].plot(
-                [r["env_steps"] / 1e6 for r in evals],
-                [100 * r["eval_success"] for r in evals],
-                "o-",
-                ms=3,
-                color=color,
-                lw=1,
-                label=name,
-            )
+            _held_out(ax[1], rows, color, name, marker_size=3)
     ax[0].set_ylabel("training episode return")
     ax[1].set_ylabel("held-out success % (MJX, 1024 ep.)")
     for a in ax:
@@ -103,21 +110,11 @@ def fig5(tool: str, out: Path) -> None:
 
 def grid_success(out: Path) -> None:
     """Held-out success against env steps, one panel per tool, every seed of both arms."""
-    tools = ("normal_wrench", "pipe_wrench", "ratchet_wrench", "screwdriver")
-    fig, ax = plt.subplots(1, len(tools), figsize=(12, 2.8), sharey=True)
-    for a, tool in zip(ax, tools, strict=True):
+    fig, ax = plt.subplots(1, len(TOOLS), figsize=(12, 2.8), sharey=True)
+    for a, tool in zip(ax, TOOLS, strict=True):
         for arm, label, color in ARMS:
             for i, rows in enumerate(_grid_seeds(tool, arm)):
-                evals = [r for r in rows if "eval_success" in r]
-                a.plot(
-                    [r["env_steps"] / 1e6 for r in evals],
-                    [100 * r["eval_success"] for r in evals],
-                    "o-",
-                    ms=2,
-                    lw=1,
-                    color=color,
-                    label=label if i == 0 else None,
-                )
+                _held_out(a, rows, color, label if i == 0 else None, marker_size=2)
         a.set_title(tool.replace("_", " "), fontsize=9)
         a.set_xlabel("env steps per seed (M)")
         a.grid(alpha=0.3)

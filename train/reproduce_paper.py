@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 
 from mjx_toolgym._cli import UsageError, enable_compile_cache, one_line_parser
+from mjx_toolgym.evaluate import PHYSICS
 from mjx_toolgym.export import export_policy
 from mjx_toolgym.sac import checkpoint, trainer
 from mjx_toolgym.sac.logger import MetricsLogger
@@ -226,7 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--eval-physics",
         default="both",
-        choices=("mujoco", "mjx", "both"),
+        choices=(*PHYSICS, "both"),
         help="engines to evaluate on (default both: classic MuJoCo and the MJX gap)",
     )
     parser.add_argument("--skip-eval", action="store_true", help="train only")
