@@ -30,9 +30,11 @@ from mjx_toolgym.sac import (
     polyak_update,
     sample,
     sample_action,
+    sample_rows,
     tanh_gaussian_log_prob,
     update_normalizer,
 )
+from mjx_toolgym.sac.replay import unpack
 
 OBS_SIZE = 3
 ACTION_SIZE = 2
@@ -279,6 +281,23 @@ def test_replay_packs_one_array_and_unpacks_exactly():
             np.testing.assert_array_equal(
                 np.asarray(drawn.next_obs)[picked][0], np.asarray(state.data.next_obs)[i]
             )
+
+
+def test_sample_rows_draws_whole_filled_rows_per_batch():
+    state = insert(init_replay(8, OBS_SIZE, ACTION_SIZE), _transitions([1.0, 2.0, 3.0, 4.0, 5.0]))
+    rows = sample_rows(state, jax.random.PRNGKey(3), 4, 300)
+    assert rows.shape == (4, 300, 2 * OBS_SIZE + ACTION_SIZE + 3)
+    batches = [unpack(rows[i], OBS_SIZE, ACTION_SIZE) for i in range(4)]
+    for batch in batches:
+        reward = np.asarray(batch.reward)
+        # Only the five filled rows, each whole (every field carries its row's reward).
+        assert set(np.unique(reward)) == {1.0, 2.0, 3.0, 4.0, 5.0}
+        np.testing.assert_array_equal(
+            np.asarray(batch.obs), np.broadcast_to(reward[:, None], batch.obs.shape)
+        )
+        np.testing.assert_array_equal(np.asarray(batch.next_obs), np.asarray(batch.obs))
+    # Independent draws, not one batch repeated.
+    assert not np.array_equal(np.asarray(batches[0].reward), np.asarray(batches[1].reward))
 
 
 def test_replay_sizes_and_errors():

@@ -35,6 +35,7 @@ from mjx_toolgym.sac.replay import (
     init_replay,
     insert,
     sample,
+    sample_rows,
 )
 
 __all__ = [
@@ -63,6 +64,7 @@ __all__ = [
     "polyak_update",
     "sample",
     "sample_action",
+    "sample_rows",
     "tanh_gaussian_log_prob",
     "update_normalizer",
 ]

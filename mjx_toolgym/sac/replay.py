@@ -175,6 +175,25 @@ def sample(state: ReplayState, key: jax.Array, batch_size: int) -> Transition:
     return unpack(state.rows[idx], state.obs_size, state.action_size)
 
 
+def sample_rows(state: ReplayState, key: jax.Array, num_batches: int, batch_size: int) -> jax.Array:
+    """Draws the packed rows of `num_batches` batches at once, uniformly, with replacement.
+
+    One gather for every gradient step of an env step (the buffer does not change between
+    them), instead of one per step: the same distribution as `num_batches` calls to `sample`.
+
+    Args:
+      state: the buffer (not empty, or the rows drawn are the zeros it started with).
+      key: PRNG key.
+      num_batches: batches to draw (static).
+      batch_size: rows per batch (static).
+
+    Returns:
+      Packed rows of shape `(num_batches, batch_size, row_width)`; `unpack` reads one batch.
+    """
+    idx = jax.random.randint(key, (num_batches, batch_size), 0, jnp.maximum(state.size, 1))
+    return state.rows[idx]
+
+
 def check_fits(
     nbytes: int, free_bytes: int, what: str, fix: str = "lower --buffer-capacity"
 ) -> None:

@@ -303,9 +303,10 @@ def make_train_fns(config: TrainConfig, mesh: Any = None) -> TrainFns:
             obs=normalize(normalizer, batch.obs), next_obs=normalize(normalizer, batch.next_obs)
         )
 
-    def gradient_step(state: TrainState, key: jax.Array):
-        sample_key, critic_key, actor_key = jax.random.split(key, 3)
-        sampled = constrain(replay.sample(state.replay, sample_key, config.batch_size))
+    def gradient_step(state: TrainState, key_and_rows: tuple[jax.Array, jax.Array]):
+        key, rows = key_and_rows
+        critic_key, actor_key = jax.random.split(key)
+        sampled = constrain(replay.unpack(rows, state.replay.obs_size, state.replay.action_size))
         batch = normalized_batch(state.normalizer, sampled)
         (critic_loss, critic_aux), critic_grads = jax.value_and_grad(
             losses.critic_loss, has_aux=True
@@ -354,8 +355,14 @@ def make_train_fns(config: TrainConfig, mesh: Any = None) -> TrainFns:
 
     def learn(state: TrainState, key: jax.Array):
         def run(state):
-            keys = jax.random.split(key, config.grad_steps_per_env_step)
-            state, metrics = jax.lax.scan(gradient_step, state, keys)
+            # Every batch of this env step is drawn in one gather before the scan (the buffer
+            # is fixed during it), so the gradient steps do not wait on a gather each.
+            sample_key, step_key = jax.random.split(key)
+            rows = replay.sample_rows(
+                state.replay, sample_key, config.grad_steps_per_env_step, config.batch_size
+            )
+            keys = jax.random.split(step_key, config.grad_steps_per_env_step)
+            state, metrics = jax.lax.scan(gradient_step, state, (keys, rows))
             return state, jax.tree_util.tree_map(jnp.mean, metrics)
 
         def skip(state):
