@@ -8,22 +8,6 @@ import pytest
 from mjx_toolgym import bench
 
 
-def test_small_run_writes_positive_throughputs(tmp_path, monkeypatch):
-    # Keep the test session's compilation cache (conftest) rather than the user's.
-    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", jax.config.jax_compilation_cache_dir)
-    argv = ["--num-envs", "2", "--steps", "3", "--classic-steps", "50", "--repeats", "1"]
-    assert bench.main([*argv, "--out", str(tmp_path)]) == 0
-    result = json.loads((tmp_path / "bench_normal_wrench_jax.json").read_text())
-    (row,) = result["mjx"]
-    assert row["num_envs"] == 2
-    for part in (row["env"], row["bare"], *result["classic"]):
-        assert part["env_steps_per_s"] > 0 and part["physics_steps_per_s"] > 0
-    assert row["env_over_bare"] > 0
-    assert {"date", "command", "versions", "device", "cpu_count"} <= set(result)
-    table = (tmp_path / "bench_normal_wrench_jax.md").read_text()
-    assert "| MJX env (auto-reset) | 2 |" in table
-
-
 @pytest.mark.parametrize(
     "argv, flag",
     [
@@ -63,13 +47,20 @@ TRAIN_ARGV = [
 ]
 
 
-def test_small_train_run_writes_both_trainers(tmp_path, monkeypatch):
+def test_small_run_writes_env_and_both_trainers(tmp_path, monkeypatch):
     # Same settings as tests/test_brax_peer.py's brax run: they share compiles (conftest cache).
     monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", jax.config.jax_compilation_cache_dir)
     argv = ["--num-envs", "2", "--steps", "3", "--classic-steps", "50", "--repeats", "1"]
     assert bench.main([*argv, *TRAIN_ARGV, "--out", str(tmp_path)]) == 0
     result = json.loads((tmp_path / "bench_normal_wrench_jax.json").read_text())
     assert {"mjx", "classic"} <= set(result) and "brax" in result["versions"]
+    # The env part (one run with the training part: each bench run costs minutes of compile).
+    (row,) = result["mjx"]
+    assert row["num_envs"] == 2
+    for part in (row["env"], row["bare"], *result["classic"]):
+        assert part["env_steps_per_s"] > 0 and part["physics_steps_per_s"] > 0
+    assert row["env_over_bare"] > 0
+    assert {"date", "command", "versions", "device", "cpu_count"} <= set(result)
     train = result["train"]
     assert train["settings"]["num_envs"] == 4 and train["settings"]["hidden"] == [32, 32]
     for name in ("project", "brax"):
@@ -82,6 +73,7 @@ def test_small_train_run_writes_both_trainers(tmp_path, monkeypatch):
     assert "time_to_threshold" not in train
     table = (tmp_path / "bench_normal_wrench_jax.md").read_text()
     assert "| project SAC |" in table and "| brax SAC |" in table
+    assert "| MJX env (auto-reset) | 2 |" in table
 
 
 def test_threshold_only_run_skips_throughput_and_stops_on_time(tmp_path, monkeypatch):
