@@ -61,7 +61,10 @@ def test_trains_seeds_together_skips_finished_units_and_evaluates(reproduce, tmp
     assert reproduce.main([*common, "--skip-eval", "--total-steps", "1600"]) == 0
     assert capsys.readouterr().out.count("done already, skipping") == 2
     # One arm of the ablation alone (a device call's lane).
-    assert reproduce.main([*common, "--skip-eval", "--anchor", "without"]) == 0
+    assert (
+        reproduce.main([*common, "--skip-eval", "--anchor", "without", "--total-steps", "1600"])
+        == 0
+    )
     assert capsys.readouterr().out.count("done already, skipping") == 1
     units = json.loads((out / "training.json").read_text())
     assert [u["unit"] for u in units] == ["normal_wrench_noanchor"]
@@ -75,3 +78,13 @@ def test_trains_seeds_together_skips_finished_units_and_evaluates(reproduce, tmp
         assert f'"{method}"' in text
     assert (out / "paper" / "success_bars.png").is_file()
     assert len(json.loads((out / "training.json").read_text())) == 2
+    capsys.readouterr()
+
+    # A longer --total-steps extends a finished unit from its last checkpoint.
+    extend = ["--skip-eval", "--anchor", "with", "--total-steps", "3200", "--checkpoint-buffer"]
+    assert reproduce.main([*common, *extend]) == 0
+    assert "extending from 1,600 to 3,200 env steps per seed" in capsys.readouterr().out
+    assert json.loads((anchor / "done.json").read_text())["env_steps_per_seed"] == 3200
+    rows = (anchor / "seed0" / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(r)["env_steps"] for r in rows] == [800, 1600, 2400, 3200]
+    assert not np.array_equal(np.load(anchor / "seed0" / "policy.npz")[weights], first[0][weights])

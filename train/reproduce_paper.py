@@ -79,24 +79,37 @@ def train_unit(config: trainer.TrainConfig, seeds: list[int], unit_dir: Path) ->
       The unit's record: env steps per seed, wall time, device, final held-out evaluation.
     """
     done = finished_record(unit_dir)
+    manager = checkpoint.CheckpointManager(unit_dir / "checkpoints")
     if done is not None:
-        print(f"{unit_dir.name}: done already, skipping", flush=True)
-        return done
+        if done["env_steps_per_seed"] >= config.total_steps:
+            print(f"{unit_dir.name}: done already, skipping", flush=True)
+            return done
+        if manager.latest_epoch() is None:
+            print(
+                f"{unit_dir.name}: finished at {done['env_steps_per_seed']:,} env steps per seed "
+                f"and has no checkpoint to extend to {config.total_steps:,} from; skipping",
+                flush=True,
+            )
+            return done
+        # A longer --total-steps continues a finished unit from its last checkpoint.
+        print(
+            f"{unit_dir.name}: extending from {done['env_steps_per_seed']:,} to "
+            f"{config.total_steps:,} env steps per seed",
+            flush=True,
+        )
     fns = trainer.make_train_fns(config)
     keys = jnp.stack([jax.random.PRNGKey(seed) for seed in seeds])
     state = jax.jit(jax.vmap(fns.init))(keys)
     epoch_fn = jax.jit(jax.vmap(fns.epoch), donate_argnums=0)
     evaluate_fn = jax.jit(jax.vmap(fns.evaluate, in_axes=(0, 0, None)))
     held_out = trainer.eval_keys(config.eval_episodes)
-    manager = checkpoint.CheckpointManager(unit_dir / "checkpoints")
     start_epoch = 0
     if manager.latest_epoch() is not None:
-        state, start_epoch, note = manager.restore_latest(state, with_buffer=False)
+        state, start_epoch, note = manager.restore_latest(state, config.checkpoint_buffer)
         print(f"{unit_dir.name}: {note}", flush=True)
     unit_dir.mkdir(parents=True, exist_ok=True)
     record_file = unit_dir / "config.json"
-    if not record_file.is_file():
-        record_file.write_text(json.dumps({"config": config_record(config), "seeds": seeds}))
+    record_file.write_text(json.dumps({"config": config_record(config), "seeds": seeds}))
     for seed in seeds:
         (unit_dir / f"seed{seed}").mkdir(parents=True, exist_ok=True)
     loggers = [
@@ -141,7 +154,7 @@ def train_unit(config: trainer.TrainConfig, seeds: list[int], unit_dir: Path) ->
                 flush=True,
             )
         if last or (config.checkpoint_every and (epoch + 1) % config.checkpoint_every == 0):
-            manager.save(epoch + 1, state, with_buffer=False)
+            manager.save(epoch + 1, state, config.checkpoint_buffer)
     for logger in loggers:
         logger.close()
     for i, seed in enumerate(seeds):
@@ -214,6 +227,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--checkpoint-every", type=int, help="checkpoint every N epochs (resume loses less)"
     )
     parser.add_argument(
+        "--checkpoint-buffer",
+        action="store_true",
+        help="keep the replay buffers in the checkpoints (GBs per unit at the GPU sizes): a "
+        "resumed or extended unit continues exactly, not from an empty buffer",
+    )
+    parser.add_argument(
         "--anchor",
         default="both",
         choices=("both", "with", "without"),
@@ -261,6 +280,8 @@ def run(args: argparse.Namespace) -> int:
         base["eval_every"] = args.eval_every
     if args.checkpoint_every is not None:
         base["checkpoint_every"] = args.checkpoint_every
+    if args.checkpoint_buffer:
+        base["checkpoint_buffer"] = True
     anchors = {"both": (True, False), "with": (True,), "without": (False,)}[args.anchor]
     grasps = [True] if args.only_moving_grasp else [False, True] if args.moving_grasp else [False]
     runs_dir = Path(args.runs_dir)
