@@ -80,6 +80,7 @@ def train_unit(config: trainer.TrainConfig, seeds: list[int], unit_dir: Path) ->
     """
     done = finished_record(unit_dir)
     manager = checkpoint.CheckpointManager(unit_dir / "checkpoints")
+    earlier_wall_s = 0.0
     if done is not None:
         if done["env_steps_per_seed"] >= config.total_steps:
             print(f"{unit_dir.name}: done already, skipping", flush=True)
@@ -91,6 +92,7 @@ def train_unit(config: trainer.TrainConfig, seeds: list[int], unit_dir: Path) ->
                 flush=True,
             )
             return done
+        earlier_wall_s = float(done.get("wall_s_total", done["wall_s_this_session"]))
         # A longer --total-steps continues a finished unit from its last checkpoint.
         print(
             f"{unit_dir.name}: extending from {done['env_steps_per_seed']:,} to "
@@ -172,6 +174,8 @@ def train_unit(config: trainer.TrainConfig, seeds: list[int], unit_dir: Path) ->
         "seeds": seeds,
         "env_steps_per_seed": int(jax.device_get(state.env_steps)[0]),
         "wall_s_this_session": time.time() - start,
+        # An extended unit's earlier training counts too (an interrupted session's does not).
+        "wall_s_total": time.time() - start + earlier_wall_s,
         "device": f"{device.platform} ({device.device_kind})",
         "final_eval": final_eval,
         "finished": datetime.datetime.now().isoformat(timespec="seconds"),
