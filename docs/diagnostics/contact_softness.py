@@ -35,8 +35,8 @@ Per setting:
 Each setting costs one MJX compile (about 35 s on 2 CPU cores; the contact parameters are
 constants of the jitted step, so each setting has its own persistent-cache entry): about
 2.7 minutes for all five with only the shipped setting cached, the classic rollouts taking
-under a second a setting. Writes `results/diagnostics/contact_softness_normal_wrench.json`. A diagnostic for
-docs/RESULTS.md, not part of the product.
+under a second a setting. Writes `results/diagnostics/contact_softness_normal_wrench.json`.
+A diagnostic for docs/RESULTS.md, not part of the product.
 """
 
 from __future__ import annotations
@@ -152,9 +152,7 @@ def classic_row(record: dict, episode: dict, geo: dict) -> dict:
 
 
 def classic_rows(env, controller, episodes, geo) -> list[dict]:
-    return [
-        classic_row(ed.classic_rollout(env, controller, ep, geo), ep, geo) for ep in episodes
-    ]
+    return [classic_row(ed.classic_rollout(env, controller, ep, geo), ep, geo) for ep in episodes]
 
 
 # ------------------------------------------------------------------------------ per setting
