@@ -9,6 +9,8 @@
 - img/fig5_pipe_wrench.png: the paper's Fig. 5 from the H100 grid (results/gpu/grid/), every
   seed with and without anchor: training return and held-out success against env steps
 - img/grid_success_curves.png: held-out success against env steps for all four tools
+- img/grid_moving_grasp_curves.png: the same for the moving-grasp grid (H200,
+  results/gpu/grid_moving_grasp/)
 """
 
 from __future__ import annotations
@@ -56,11 +58,12 @@ def learning_curve(metrics: Path, out: Path, title: str, x_wall: bool, eval_labe
 
 
 GRID = RESULTS / "gpu" / "grid"
+GRID_MOVING_GRASP = RESULTS / "gpu" / "grid_moving_grasp"
 ARMS = (("anchor", "with anchor", "C0"), ("noanchor", "w/o anchor", "C3"))
 
 
-def _grid_seeds(tool: str, arm: str) -> list[list[dict]]:
-    unit = GRID / f"{tool}_{arm}"
+def _grid_seeds(tool: str, arm: str, grid: Path = GRID, suffix: str = "") -> list[list[dict]]:
+    unit = grid / f"{tool}_{arm}{suffix}"
     return [_rows(path) for path in sorted(unit.glob("seed*/metrics.jsonl"))]
 
 
@@ -108,18 +111,20 @@ def fig5(tool: str, out: Path) -> None:
     plt.close(fig)
 
 
-def grid_success(out: Path) -> None:
+def grid_success(out: Path, grid: Path = GRID, suffix: str = "", title: str = "") -> None:
     """Held-out success against env steps, one panel per tool, every seed of both arms."""
-    fig, ax = plt.subplots(1, len(TOOLS), figsize=(12, 2.8), sharey=True)
+    fig, ax = plt.subplots(1, len(TOOLS), figsize=(12, 3.1 if title else 2.8), sharey=True)
     for a, tool in zip(ax, TOOLS, strict=True):
         for arm, label, color in ARMS:
-            for i, rows in enumerate(_grid_seeds(tool, arm)):
+            for i, rows in enumerate(_grid_seeds(tool, arm, grid, suffix)):
                 _held_out(a, rows, color, label if i == 0 else None, marker_size=2)
         a.set_title(tool.replace("_", " "), fontsize=9)
         a.set_xlabel("env steps per seed (M)")
         a.grid(alpha=0.3)
     ax[0].set_ylabel("held-out success % (MJX)")
     ax[0].legend(fontsize=7)
+    if title:
+        fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(out, dpi=90)
     plt.close(fig)
@@ -173,6 +178,13 @@ def main() -> None:
     throughput(IMG / "throughput.png")
     fig5("pipe_wrench", IMG / "fig5_pipe_wrench.png")
     grid_success(IMG / "grid_success_curves.png")
+    grid_success(
+        IMG / "grid_moving_grasp_curves.png",
+        GRID_MOVING_GRASP,
+        "_grasp",
+        "moving grasp, 3 seeds per arm, 2048 envs each, one H200, 2026-12-14 "
+        "(ratchet and screwdriver stopped at 2.05M steps)",
+    )
     learning_curve(
         RESULTS / "gpu" / "normal_wrench_anchor_h100" / "metrics.jsonl",
         IMG / "gpu_curve_normal_wrench.png",
