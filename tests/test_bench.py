@@ -61,6 +61,7 @@ def test_small_run_writes_env_and_both_trainers(tmp_path, monkeypatch):
         assert part["env_steps_per_s"] > 0 and part["physics_steps_per_s"] > 0
     assert row["env_over_bare"] > 0
     assert {"date", "command", "versions", "device", "cpu_count"} <= set(result)
+    assert result["complete"] is True
     train = result["train"]
     assert train["settings"]["num_envs"] == 4 and train["settings"]["hidden"] == [32, 32]
     for name in ("project", "brax"):
@@ -74,6 +75,25 @@ def test_small_run_writes_env_and_both_trainers(tmp_path, monkeypatch):
     table = (tmp_path / "bench_normal_wrench_jax.md").read_text()
     assert "| project SAC |" in table and "| brax SAC |" in table
     assert "| MJX env (auto-reset) | 2 |" in table
+
+
+def test_a_run_stopped_midway_keeps_what_it_measured(tmp_path, monkeypatch):
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", jax.config.jax_compilation_cache_dir)
+
+    def stopped(*args, **kwargs):
+        raise KeyboardInterrupt  # what a time limit's SIGINT does to the classic part
+
+    monkeypatch.setattr(bench, "bench_classic", stopped)
+    argv = ["--num-envs", "2", "--steps", "3", "--repeats", "1", "--out", str(tmp_path)]
+    with pytest.raises(KeyboardInterrupt):
+        bench.main(argv)
+    result = json.loads((tmp_path / "bench_normal_wrench_jax.json").read_text())
+    assert result["complete"] is False and result["classic"] == []
+    (row,) = result["mjx"]
+    assert row["num_envs"] == 2 and row["env"]["env_steps_per_s"] > 0
+    table = (tmp_path / "bench_normal_wrench_jax.md").read_text()
+    assert "partial" in table and "| MJX env (auto-reset) | 2 |" in table
+    assert not list(tmp_path.glob("*.partial"))
 
 
 def test_threshold_only_run_skips_throughput_and_stops_on_time(tmp_path, monkeypatch):
