@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# One device call's share of the grid: trains the named units into $OUT/runs (resumable),
+# One device call's share of the grid: trains the named units into $GRID_RUNS (resumable),
 # stops before the call's time limit, and keeps only what the docs need (no checkpoints of
 # finished units).
 #   bash train/device_grid.sh SECONDS [reproduce_paper.py args...] [:: more args...]
@@ -11,14 +11,19 @@
 # The runs live in $GRID_RUNS (default /tmp/grid_runs), outside $OUT, so that an unfinished
 # unit's checkpoints stay on a warm machine for the next call; what comes back is one archive,
 # $OUT/runs.tgz, of everything but the checkpoints (the device returns no deep folders).
-# Unpack it here with `mkdir -p runs/paper && tar xzf runs.tgz -C runs/paper`.
+# The lanes' logs and summaries go into a second archive, $OUT/logs.tgz: the device returns
+# only a few files per call, and eight lanes' loose logs once crowded runs.tgz out.
+# Unpack them here with `mkdir -p runs/paper && tar xzf runs.tgz -C runs/paper` and
+# `tar xzf logs.tgz -C SOMEWHERE`.
 # Needs $OUT (the device tool's output folder) and the wheels' PYTHONPATH set by the caller.
 set -u
 budget=$1; shift
 runs=${GRID_RUNS:-/tmp/grid_runs}
 mkdir -p "$runs"
 [ -d runs/paper ] && cp -rn runs/paper/. "$runs/"
-nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$OUT/gpu.txt"
+logs=$(mktemp -d)
+nvidia-smi --query-gpu=name,memory.total --format=csv,noheader > "$logs/gpu.txt" 2>&1
+date -u > "$logs/dates.txt"
 
 lanes=()
 current=""
@@ -31,14 +36,16 @@ fraction=$(python3 -c "print(round(0.9 / ${#lanes[@]}, 2))")
 pids=()
 for i in "${!lanes[@]}"; do
   eval "lane_args=(${lanes[$i]})"
-  echo "lane $i: ${lane_args[*]} (memory fraction $fraction)" | tee -a "$OUT/grid_log_$i.txt"
+  echo "lane $i: ${lane_args[*]} (memory fraction $fraction)" | tee -a "$logs/grid_log_$i.txt"
   XLA_PYTHON_CLIENT_MEM_FRACTION=$fraction timeout --signal=INT "$budget" \
-    python3 train/reproduce_paper.py --runs-dir "$runs" --out "$OUT/results_$i" \
-    --skip-eval "${lane_args[@]}" >> "$OUT/grid_log_$i.txt" 2>&1 &
+    python3 train/reproduce_paper.py --runs-dir "$runs" --out "$logs/results_$i" \
+    --skip-eval "${lane_args[@]}" >> "$logs/grid_log_$i.txt" 2>&1 &
   pids+=($!)
 done
 for pid in "${pids[@]}"; do wait "$pid"; done
+date -u >> "$logs/dates.txt"
 tar czf "$OUT/runs.tgz" --exclude=checkpoints -C "$runs" .
-tail -n 3 "$OUT"/grid_log_*.txt
+tar czf "$OUT/logs.tgz" -C "$logs" .
+tail -n 3 "$logs"/grid_log_*.txt
 ls "$runs"/*/done.json
 du -sh "$OUT/runs.tgz"
