@@ -1,7 +1,15 @@
-"""Does a softer contact make classic MuJoCo and MJX agree on the normal wrench's policy?
+"""Does a softer contact make classic MuJoCo and MJX agree on a hex tool's policy?
 
     JAX_COMPILATION_CACHE_DIR=.jax_cache python docs/diagnostics/contact_softness.py \
-        [POLICY] [--episodes N] [--expert-episodes N] [--setting LABEL ...] [--out JSON]
+        [POLICY] [--tool TOOL] [--episodes N] [--expert-episodes N] [--setting LABEL ...] \
+        [--out JSON]
+
+`--tool` is one of the hex tools (normal_wrench, pipe_wrench, ratchet_wrench); without it the
+tool is the one the policy file records (`NumpyPolicy.tool`), and without a policy the
+normal wrench. Without POLICY, `results/gpu/grid/<tool>_anchor/seed1/policy.npz`. The tool
+geoms are every geom with contype 1, the head `screw_head` (`engine_divergence.head_geometry`);
+"jaw over top" is the tool's lowest collision point (tooltip minus `jaw_half`, the jaws' half
+height for the normal wrench, the socket rim for the ratchet) over the head's top face.
 
 Background (`engine_divergence.py`): in classic MuJoCo the jaw of
 `results/gpu/grid/normal_wrench_anchor/seed1/policy.npz` comes to rest on the hex head's top
@@ -35,7 +43,7 @@ Per setting:
 Each setting costs one MJX compile (about 35 s on 2 CPU cores; the contact parameters are
 constants of the jitted step, so each setting has its own persistent-cache entry): about
 2.7 minutes for all five with only the shipped setting cached, the classic rollouts taking
-under a second a setting. Writes `results/diagnostics/contact_softness_normal_wrench.json`.
+under a second a setting. Writes `results/diagnostics/contact_softness_<tool>.json`.
 A diagnostic for docs/RESULTS.md, not part of the product.
 """
 
@@ -64,8 +72,21 @@ from mjx_toolgym.expert import expert_policy  # noqa: E402
 from mjx_toolgym.export import load_policy  # noqa: E402
 
 TOOL = ed.TOOL
+"""The default tool (when neither --tool nor a policy file says otherwise)."""
+HEX_TOOLS = ("normal_wrench", "pipe_wrench", "ratchet_wrench")
 DEFAULT_POLICY = ed.DEFAULT_POLICY
 DEFAULT_OUT = "results/diagnostics/contact_softness_normal_wrench.json"
+
+
+def default_policy(tool: str) -> str:
+    """The protocol's seed-1 anchor policy of `tool`."""
+    return f"results/gpu/grid/{tool}_anchor/seed1/policy.npz"
+
+
+def default_out(tool: str) -> str:
+    return f"results/diagnostics/contact_softness_{tool}.json"
+
+
 EXPERT_EPISODES = 20
 TOP_FACE_NZ = -0.9
 """A contact normal (tool -> head) with z below this is the head's top face pushing up."""
@@ -219,19 +240,19 @@ def summarize_setting(setting, rows, mjx_out, expert_rows, checks) -> dict:
     }
 
 
-def run_setting(setting, policy, overrides, episodes, expert_count) -> dict:
+def run_setting(setting, policy, overrides, episodes, expert_count, tool: str = TOOL) -> dict:
     """The policy in both engines and the expert in classic, all under `setting`."""
     start = time.time()
     with contact_setting(setting):
-        env = make_classic_env(TOOL, anchor=policy.anchor, **overrides)
+        env = make_classic_env(tool, anchor=policy.anchor, **overrides)
         geo = ed.head_geometry(env)
         rows = classic_rows(env, policy, episodes, geo)
         classic_s = time.time() - start
-        mjx_out = evaluate.run_mjx(TOOL, policy, episodes, policy.anchor, **overrides)
-        mjx_env = evaluate._mjx_functions(TOOL, policy.anchor, tuple(sorted(overrides.items())))[0]
+        mjx_out = evaluate.run_mjx(tool, policy, episodes, policy.anchor, **overrides)
+        mjx_env = evaluate._mjx_functions(tool, policy.anchor, tuple(sorted(overrides.items())))[0]
         mjx_s = time.time() - start - classic_s
-        expert_env = env if policy.anchor else make_classic_env(TOOL, anchor=True, **overrides)
-        expert = expert_policy(TOOL, **overrides)
+        expert_env = env if policy.anchor else make_classic_env(tool, anchor=True, **overrides)
+        expert = expert_policy(tool, **overrides)
         expert_rows = classic_rows(expert_env, expert, episodes[:expert_count], geo)
         checks = {"classic": applied(env.model), "mjx": applied(mjx_env.mjx_model)}
     summary = summarize_setting(setting, rows, mjx_out, expert_rows, checks)
@@ -246,12 +267,12 @@ def run_setting(setting, policy, overrides, episodes, expert_count) -> dict:
 # ------------------------------------------------------------------------------ main
 
 
-def protocol_check(shipped: dict | None, policy_path: str) -> dict | None:
+def protocol_check(shipped: dict | None, policy_path: str, tool: str = TOOL) -> dict | None:
     """The shipped setting's outcomes against `results/paper/paper/results.json`."""
     if shipped is None:
         return None
     outcomes = {k: [int(c) for c in v] for k, v in shipped["outcomes"].items()}
-    return ed.protocol_agreement(outcomes, policy_path)
+    return ed.protocol_agreement(outcomes, policy_path, tool)
 
 
 def to_json(summary: dict) -> str:
@@ -281,7 +302,14 @@ def print_table(summary: dict) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("policy", nargs="?", default=DEFAULT_POLICY)
+    parser.add_argument(
+        "policy", nargs="?", help="policy.npz (default: results/gpu/grid/<tool>_anchor/seed1/)"
+    )
+    parser.add_argument(
+        "--tool",
+        choices=HEX_TOOLS,
+        help=f"the hex tool (default: the policy file's; without a policy {TOOL})",
+    )
     parser.add_argument("--episodes", type=int, default=evaluate.POLICY_INSTANCES)
     parser.add_argument("--expert-episodes", type=int, default=EXPERT_EPISODES)
     parser.add_argument(
@@ -290,23 +318,31 @@ def main() -> None:
         choices=[s["label"] for s in SETTINGS],
         help="run only these settings (repeatable; default: all)",
     )
-    parser.add_argument("--out", default=DEFAULT_OUT)
+    parser.add_argument("--out", help="output JSON (default: " + default_out("<tool>") + ")")
     args = parser.parse_args()
+    if args.policy is None:
+        args.policy = default_policy(args.tool or TOOL)
     start = time.time()
     enable_compile_cache()
-    policy = load_policy(args.policy, tool=TOOL, observation_size=obs_lib.OBSERVATION_SIZE)
+    policy = load_policy(args.policy, tool=args.tool, observation_size=obs_lib.OBSERVATION_SIZE)
+    tool = policy.tool
+    if tool not in HEX_TOOLS:
+        parser.error(f"{args.policy} is a policy for {tool!r}; this diagnostic takes {HEX_TOOLS}")
+    args.out = args.out or default_out(tool)
     overrides = evaluate._policy_task(policy, {})
-    episodes = evaluate.eval_episodes(TOOL, args.episodes, **overrides)
+    episodes = evaluate.eval_episodes(tool, args.episodes, **overrides)
     results = []
     for setting in SETTINGS:
         if args.setting and setting["label"] not in args.setting:
             continue
-        results.append(run_setting(setting, policy, overrides, episodes, args.expert_episodes))
+        results.append(
+            run_setting(setting, policy, overrides, episodes, args.expert_episodes, tool)
+        )
         print(f"{setting['label']}: done ({time.time() - start:.0f} s)", flush=True)
     shipped = next((s for s in results if s["label"] == "shipped"), None)
     summary = {
         "policy": args.policy,
-        "tool": TOOL,
+        "tool": tool,
         "instances": len(episodes),
         "expert_episodes": min(args.expert_episodes, len(episodes)),
         "conventions": (
@@ -317,7 +353,7 @@ def main() -> None:
             "2 kept; same_outcome: instances with the same success in both engines; outcomes: "
             "per-instance success strings in instance order"
         ),
-        "protocol_check_shipped": protocol_check(shipped, args.policy),
+        "protocol_check_shipped": protocol_check(shipped, args.policy, tool),
         "settings": results,
         "runtime_s": round(time.time() - start, 1),
     }

@@ -90,8 +90,41 @@ _JITTED: dict = {}
 # ------------------------------------------------------------------------------ geometry
 
 
+def tool_geom_names(model) -> dict[int, str]:
+    """The tool's collision geoms (contype 1; the screw's have conaffinity 1), id -> name."""
+    return {
+        g: model.geom(g).name
+        for g in range(model.ngeom)
+        if model.geom_contype[g] == 1 and model.geom_conaffinity[g] == 0
+    }
+
+
+def tool_half_height(model, tool_geoms) -> float:
+    """Tooltip height over the lowest point of the tool's collision boxes (m).
+
+    For the normal wrench this is the jaws' half height (tooltip at the jaws' mid-height);
+    for the socket, its walls' rim. Box geoms of the tool body, extent along the body's z of
+    each box's rotated half sizes.
+    """
+    tip = model.site("tooltip")
+    bottoms = []
+    for g in tool_geoms:
+        if model.geom_bodyid[g] != tip.bodyid[0] or model.geom_type[g] != mujoco.mjtGeom.mjGEOM_BOX:
+            raise ValueError(f"tool geom {model.geom(g).name!r} is not a box of the tooltip body")
+        mat = np.zeros(9)
+        mujoco.mju_quat2Mat(mat, model.geom_quat[g])
+        extent = float(np.abs(mat.reshape(3, 3)[2]) @ model.geom_size[g])
+        bottoms.append(float(model.geom_pos[g][2]) - extent)
+    return float(tip.pos[2]) - min(bottoms)
+
+
 def head_geometry(env) -> dict:
-    """The head's top above its centre and the jaws' half height (m); geom ids and names."""
+    """The head's top above its centre and the tool's half height (m); geom ids and names.
+
+    Tool-agnostic for the hex tools: the head is `screw_head`, the tool geoms every geom with
+    contype 1 (`tool_geom_names`), `jaw_half` the tooltip's height over their lowest point
+    (`tool_half_height`; the jaws' half height for the normal wrench).
+    """
     m = env.model
     head = m.geom("screw_head").id
     mesh = m.geom_dataid[head]
@@ -99,12 +132,12 @@ def head_geometry(env) -> dict:
     mat = np.zeros(9)
     mujoco.mju_quat2Mat(mat, m.geom_quat[head])
     top = float(((verts @ mat.reshape(3, 3).T)[:, 2] + m.geom_pos[head][2]).max())
-    tool_geoms = {m.geom(n).id: n for n in ("jaw_pos", "jaw_neg", "throat")}
+    tool_geoms = tool_geom_names(m)
     friction = float(max(m.geom_friction[g][0] for g in [head, *tool_geoms]))
     return {
         "head": head,
         "head_top": top,
-        "jaw_half": float(m.geom_size[m.geom("jaw_pos").id][2]),
+        "jaw_half": tool_half_height(m, tool_geoms),
         "tool_geoms": tool_geoms,
         "friction": friction,
     }
@@ -118,7 +151,7 @@ def relative_tip(tip, tip_yaw, episode) -> np.ndarray:
 
 
 def jaw_clearance(tip_z, episode, geo) -> float:
-    """Jaw underside minus the head's top face (m): > 0 above it, about 0 resting on it."""
+    """Jaw (tool) underside minus the head's top face (m): > 0 above it, about 0 resting on it."""
     return float(tip_z - geo["jaw_half"] - (episode["screw_pos"][2] + geo["head_top"]))
 
 
@@ -831,18 +864,26 @@ def aggregate(rows: list[dict], classes: dict) -> dict:
     }
 
 
-def protocol_agreement(outcomes: dict[str, list[bool]], policy_path: str) -> dict | None:
-    """Agreement with `results/paper/paper/results.json` (seeds 0, 1, 2 pooled in order)."""
+def protocol_agreement(
+    outcomes: dict[str, list[bool]], policy_path: str, tool: str = TOOL
+) -> dict | None:
+    """Agreement with `results/paper/paper/results.json` (seeds 0, 1, 2 pooled in order).
+
+    Only for a protocol policy `.../<tool>_anchor/seed<k>/policy.npz`, k in 0..2 (the SAC
+    rows); instances k * 100 onwards of the pooled per-instance outcomes.
+    """
     path = Path("results/paper/paper/results.json")
-    if not path.is_file() or not policy_path.endswith("normal_wrench_anchor/seed1/policy.npz"):
+    match = re.search(rf"(?:^|/){re.escape(tool)}_anchor/seed([0-2])/policy\.npz$", policy_path)
+    if not path.is_file() or match is None:
         return None
+    offset = 100 * int(match[1])
     rows = {
         (r["tool"], r["method"], r["physics"]): r for r in json.loads(path.read_text())["results"]
     }
     out = {}
     for engine, label in (("mujoco", "classic"), ("mjx", "mjx")):
         here = outcomes[label]
-        protocol = rows[(TOOL, "SAC", engine)]["instance_success"][100 : 100 + len(here)]
+        protocol = rows[(tool, "SAC", engine)]["instance_success"][offset : offset + len(here)]
         out[label] = {
             "protocol_success": int(sum(protocol)),
             "here_success": int(sum(here)),
