@@ -79,12 +79,12 @@ def train_unit(config: trainer.TrainConfig, seeds: list[int], unit_dir: Path) ->
       The unit's record: env steps per seed, wall time, device, final held-out evaluation.
     """
     done = finished_record(unit_dir)
+    if done is not None and done["env_steps_per_seed"] >= config.total_steps:
+        print(f"{unit_dir.name}: done already, skipping", flush=True)
+        return done
     manager = checkpoint.CheckpointManager(unit_dir / "checkpoints")
     earlier_wall_s = 0.0
     if done is not None:
-        if done["env_steps_per_seed"] >= config.total_steps:
-            print(f"{unit_dir.name}: done already, skipping", flush=True)
-            return done
         if manager.latest_epoch() is None:
             print(
                 f"{unit_dir.name}: finished at {done['env_steps_per_seed']:,} env steps per seed "
@@ -166,6 +166,7 @@ def train_unit(config: trainer.TrainConfig, seeds: list[int], unit_dir: Path) ->
             _seed_slice(state.normalizer, i),
             dataclasses.replace(config, seed=seed),
         )
+    wall_s = time.time() - start
     record = {
         "unit": unit_dir.name,
         "tool": config.tool,
@@ -173,9 +174,9 @@ def train_unit(config: trainer.TrainConfig, seeds: list[int], unit_dir: Path) ->
         "moving_grasp": config.moving_grasp,
         "seeds": seeds,
         "env_steps_per_seed": int(jax.device_get(state.env_steps)[0]),
-        "wall_s_this_session": time.time() - start,
+        "wall_s_this_session": wall_s,
         # An extended unit's earlier training counts too (an interrupted session's does not).
-        "wall_s_total": time.time() - start + earlier_wall_s,
+        "wall_s_total": wall_s + earlier_wall_s,
         "device": f"{device.platform} ({device.device_kind})",
         "final_eval": final_eval,
         "finished": datetime.datetime.now().isoformat(timespec="seconds"),

@@ -171,15 +171,16 @@ def sample(state: ReplayState, key: jax.Array, batch_size: int) -> Transition:
     Returns:
       A `Transition` with leading axis `batch_size`.
     """
-    idx = jax.random.randint(key, (batch_size,), 0, jnp.maximum(state.size, 1))
-    return unpack(state.rows[idx], state.obs_size, state.action_size)
+    (rows,) = sample_rows(state, key, 1, batch_size)
+    return unpack(rows, state.obs_size, state.action_size)
 
 
 def sample_rows(state: ReplayState, key: jax.Array, num_batches: int, batch_size: int) -> jax.Array:
     """Draws the packed rows of `num_batches` batches at once, uniformly, with replacement.
 
     One gather for every gradient step of an env step (the buffer does not change between
-    them), instead of one per step: the same distribution as `num_batches` calls to `sample`.
+    them), instead of one per step: the same distribution as `num_batches` calls to `sample`
+    (which draws one batch through it).
 
     Args:
       state: the buffer (not empty, or the rows drawn are the zeros it started with).
