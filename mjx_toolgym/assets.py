@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mjx_toolgym.tasks import TaskConfig, tool_spec
+from mjx_toolgym.tasks import CONTACT_SOLIMP, TaskConfig, tool_spec
 
 _PACKAGE_DIR = Path(__file__).resolve().parent
 
@@ -51,11 +51,13 @@ def _load_xml(path: str):
 
 
 def load_model(tool: str, config: TaskConfig | None = None, path: str | Path | None = None):
-    """Loads `tool`'s model, with the solver options of `config` applied.
+    """Loads `tool`'s model, with the contact and solver options of `config` applied.
 
     Args:
       tool: one of `TOOLS`.
-      config: iterations / ls_iterations overrides; None keeps the MJCF's options.
+      config: its `contact` sets every geom's solimp dmin/dmax (`CONTACT_SOLIMP`), its
+        iterations / ls_iterations the solver's; None keeps the MJCF's (stiff) contact and
+        options.
       path: another MJCF file to load instead of the packaged one.
 
     Returns:
@@ -64,6 +66,7 @@ def load_model(tool: str, config: TaskConfig | None = None, path: str | Path | N
     source = _load_xml(str(Path(path) if path is not None else model_path(tool)))
     model = copy.deepcopy(source)
     if config is not None:
+        model.geom_solimp[:, 0:2] = CONTACT_SOLIMP[config.contact]
         if config.iterations is not None:
             model.opt.iterations = config.iterations
         if config.ls_iterations is not None:

@@ -53,7 +53,15 @@ from mjx_toolgym._cli import (
     package_versions,
 )
 from mjx_toolgym.baselines import BASELINE_LABELS, BASELINES, make_baseline
-from mjx_toolgym.tasks import MOVING_GRASP, TOOLS, make_task_config, moving_grasp, tool_spec
+from mjx_toolgym.tasks import (
+    CONTACT_BEFORE_OPTION,
+    CONTACT_SOLIMP,
+    MOVING_GRASP,
+    TOOLS,
+    make_task_config,
+    moving_grasp,
+    tool_spec,
+)
 
 PROG = "python -m mjx_toolgym.evaluate"
 EVAL_ROOT = 0x7E57_2023
@@ -358,6 +366,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="multiply the tools' observation noise (default 1, the paper's; policies are "
         "judged at this scale too when given)",
     )
+    parser.add_argument(
+        "--contact",
+        help="the tool-screw contact, soft or stiff (default: each policy's own, the one it "
+        "was trained on, stiff for files that record none; soft for baselines)",
+    )
     parser.add_argument("--out", default="runs/eval", help="folder for the result files")
     parser.add_argument(
         "--physics",
@@ -427,6 +440,13 @@ def plan_jobs(args: argparse.Namespace) -> list[Job]:
                 f"--noise-scale={args.noise_scale}: must be in [0, 10] (1: the paper's)"
             )
         grasp["noise_scale"] = args.noise_scale
+    if args.contact is not None:
+        if args.contact not in CONTACT_SOLIMP:
+            raise UsageError(
+                f"--contact={args.contact!r} is not a contact setting; choose one of: "
+                f"{', '.join(CONTACT_SOLIMP)}"
+            )
+        grasp["contact"] = args.contact
     jobs = []
     for tool in tools:
         groups: dict[tuple[str, bool, tuple], list[Any]] = {}
@@ -450,6 +470,7 @@ def _policy_task(policy: Any, grasp: Mapping[str, Any]) -> dict[str, Any]:
     """The task a policy is judged on: the one it was trained on (its file records it)."""
     recorded = dict(policy.metadata.get("task_overrides", {}))
     recorded.pop("anchor", None)  # the policy's anchor flag decides, see `Job.anchor`
+    recorded.setdefault("contact", CONTACT_BEFORE_OPTION)
     return {**recorded, **grasp}
 
 

@@ -134,6 +134,9 @@ class TaskConfig:
         metres; 0 = the paper's fixed grasp.
       grasp_yaw_range: the moving grasp's yaw: the tool turns about its tooltip by up to
         this much relative to the end-effector (uniform in [-r, r]), radians.
+      contact: the tool-screw contact's softness, a key of `CONTACT_SOLIMP`: "soft" (the
+        default since the sixth session) or "stiff" (the MJCF's, which every result before
+        it used); docs/DESIGN.md says why.
       iterations: constraint solver iterations (None keeps the MJCF's).
       ls_iterations: solver line-search iterations (None keeps the MJCF's).
     """
@@ -153,6 +156,7 @@ class TaskConfig:
     success_terminates: bool = True
     grasp_pos_range: float = 0.0
     grasp_yaw_range: float = 0.0
+    contact: str = "soft"
     iterations: int | None = None
     ls_iterations: int | None = None
 
@@ -160,6 +164,17 @@ class TaskConfig:
 # Bounds on the end-effector's commanded pose (x, y, z, yaw): keep the tool near the workspace.
 CTRL_LOW = (-0.3, -0.3, -0.1, -math.pi)
 CTRL_HIGH = (0.3, 0.3, 0.3, math.pi)
+
+
+CONTACT_SOLIMP = {"soft": (0.8, 0.9), "stiff": (0.99, 0.999)}
+"""Every geom's solimp (dmin, dmax) per contact setting; width, midpoint, power and solref
+stay the MJCF's. "stiff" is the MJCF's own. "soft" lets a resting jaw sink about 8 um instead
+of 0.3 um, above the 1 um floor under which MJX 3.17's convex collision drops contact points,
+so MJX and classic MuJoCo resolve the same contacts (docs/diagnostics/contact_softness.py:
+100/100 outcomes agree on the normal wrench instead of 80; deepest contact 0.62 mm)."""
+
+CONTACT_BEFORE_OPTION = "stiff"
+"""The contact of a policy file that records none: it was trained before the option existed."""
 
 
 MOVING_GRASP = {"grasp_pos_range": 0.003, "grasp_yaw_range": math.radians(3.0)}
@@ -180,6 +195,7 @@ def task_overrides(train_config: Any) -> dict[str, Any]:
         "anchor": bool(train_config.anchor),
         "episode_length": int(train_config.episode_length),
         "noise_scale": float(train_config.noise_scale),
+        "contact": str(getattr(train_config, "contact", TaskConfig.contact)),
     }
     if getattr(train_config, "moving_grasp", False):
         overrides.update(MOVING_GRASP)
@@ -254,6 +270,11 @@ def make_task_config(**overrides: Any) -> TaskConfig:
             f"start_z_range={config.start_z_range!r} starts less than 2 cm above the highest "
             f"screw (screw_z_range={config.screw_z_range!r}): the tool could start inside "
             "the head; raise start_z_range"
+        )
+    if config.contact not in CONTACT_SOLIMP:
+        raise ValueError(
+            f"contact={config.contact!r} is not a contact setting; choose one of: "
+            f"{', '.join(CONTACT_SOLIMP)}"
         )
     for name in ("iterations", "ls_iterations"):
         value = getattr(config, name)

@@ -22,6 +22,7 @@ import datetime
 import json
 import sys
 import time
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +34,7 @@ from mjx_toolgym.evaluate import PHYSICS
 from mjx_toolgym.export import export_policy
 from mjx_toolgym.sac import checkpoint, trainer
 from mjx_toolgym.sac.logger import MetricsLogger
-from mjx_toolgym.tasks import TOOLS
+from mjx_toolgym.tasks import CONTACT_BEFORE_OPTION, TOOLS
 from mjx_toolgym.train import config_record, load_config_file
 
 QUICK = dict(
@@ -53,9 +54,31 @@ QUICK = dict(
 """CPU sizes: minutes per unit; checks the pipeline end to end, not the paper's numbers."""
 
 
-def unit_name(tool: str, anchor: bool, moving_grasp: bool) -> str:
-    """The folder name of one (tool, anchor, grasp) unit of the grid."""
-    return f"{tool}_{'anchor' if anchor else 'noanchor'}{'_grasp' if moving_grasp else ''}"
+def unit_name(tool: str, anchor: bool, moving_grasp: bool, tag: str = "") -> str:
+    """The folder name of one (tool, anchor, grasp) unit of the grid; `tag` marks a variant."""
+    name = f"{tool}_{'anchor' if anchor else 'noanchor'}{'_grasp' if moving_grasp else ''}"
+    return f"{name}_{tag}" if tag else name
+
+
+def parse_settings(pairs: list[str]) -> dict[str, Any]:
+    """`--set FIELD=VALUE` pairs as `TrainConfig` overrides; VALUE is read as TOML.
+
+    Raises:
+      UsageError: a pair without `=`, or a value that is not TOML.
+    """
+    settings = {}
+    for pair in pairs:
+        field, sep, value = pair.partition("=")
+        if not sep or not field:
+            raise UsageError(f"--set {pair!r}: write FIELD=VALUE, e.g. --set discount=0.98")
+        try:
+            settings[field.strip()] = tomllib.loads(f"v = {value}")["v"]
+        except tomllib.TOMLDecodeError as err:
+            raise UsageError(
+                f"--set {pair!r}: {value!r} is not a TOML value ({err}); e.g. 0.98, true, "
+                "[512, 512]"
+            ) from err
+    return settings
 
 
 def _seed_slice(tree: Any, index: int) -> Any:
@@ -172,6 +195,7 @@ def train_unit(config: trainer.TrainConfig, seeds: list[int], unit_dir: Path) ->
         "tool": config.tool,
         "anchor": config.anchor,
         "moving_grasp": config.moving_grasp,
+        "contact": config.contact,
         "seeds": seeds,
         "env_steps_per_seed": int(jax.device_get(state.env_steps)[0]),
         "wall_s_this_session": wall_s,
@@ -191,8 +215,13 @@ def evaluate_grid(
     out: Path,
     episodes: int | None,
     physics: str = "both",
+    contact: str | None = None,
 ):
-    """Evaluates every trained policy and the baselines with `mjx_toolgym.evaluate`."""
+    """Evaluates every trained policy and the baselines with `mjx_toolgym.evaluate`.
+
+    `contact` (None: evaluate's defaults) judges the policies and the baselines on that
+    contact; give the one the units trained on.
+    """
     from mjx_toolgym import evaluate
 
     for moving in sorted({u["moving_grasp"] for u in units}):
@@ -206,6 +235,8 @@ def evaluate_grid(
         argv += ["--physics", physics, "--out", str(out / ("moving_grasp" if moving else "paper"))]
         if moving:
             argv += ["--moving-grasp"]
+        if contact is not None:
+            argv += ["--contact", contact]
         if episodes:
             argv += ["--episodes", str(episodes)]
         print("evaluating: python -m mjx_toolgym.evaluate " + " ".join(argv), flush=True)
@@ -242,6 +273,22 @@ def build_parser() -> argparse.ArgumentParser:
         default="both",
         choices=("both", "with", "without"),
         help="which arm of the ablation to run (default both; a device call may split them)",
+    )
+    parser.add_argument(
+        "--contact",
+        help="the tool-screw contact, soft or stiff (default: the config's, else soft); "
+        "the baselines are evaluated on it too",
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="override one TrainConfig setting (VALUE in TOML syntax; repeatable); give "
+        "--tag too, so the variant trains in its own folders",
+    )
+    parser.add_argument(
+        "--tag", default="", help="suffix of the unit folders (a variant of the grid's settings)"
     )
     parser.add_argument("--moving-grasp", action="store_true", help="add the moving-grasp grid")
     parser.add_argument("--only-moving-grasp", action="store_true", help="only that grid")
@@ -287,6 +334,11 @@ def run(args: argparse.Namespace) -> int:
         base["checkpoint_every"] = args.checkpoint_every
     if args.checkpoint_buffer:
         base["checkpoint_buffer"] = True
+    if args.contact is not None:
+        base["contact"] = args.contact
+    base.update(parse_settings(args.set))
+    if args.tag and (not args.tag.replace("_", "").isalnum() or not args.tag.isascii()):
+        raise UsageError(f"--tag={args.tag!r}: use letters, digits and _ only (a folder suffix)")
     anchors = {"both": (True, False), "with": (True,), "without": (False,)}[args.anchor]
     grasps = [True] if args.only_moving_grasp else [False, True] if args.moving_grasp else [False]
     runs_dir = Path(args.runs_dir)
@@ -299,7 +351,7 @@ def run(args: argparse.Namespace) -> int:
                     config = trainer.make_train_config(**overrides)
                 except ValueError as err:
                     raise UsageError(str(err)) from err
-                unit_dir = runs_dir / unit_name(tool, anchor, moving)
+                unit_dir = runs_dir / unit_name(tool, anchor, moving, args.tag)
                 if args.eval_only:
                     done = finished_record(unit_dir)
                     if done is None:
@@ -315,7 +367,16 @@ def run(args: argparse.Namespace) -> int:
     summary.parent.mkdir(parents=True, exist_ok=True)
     summary.write_text(json.dumps(units, indent=2))
     if not args.skip_eval:
-        evaluate_grid(units, runs_dir, Path(args.out), args.eval_episodes, args.eval_physics)
+        contacts = {unit.get("contact", CONTACT_BEFORE_OPTION) for unit in units}
+        if len(contacts) > 1:
+            raise UsageError(
+                f"the units in --runs-dir={str(runs_dir)!r} were trained on different contacts "
+                f"({', '.join(sorted(contacts))}); evaluate them with separate --tools or "
+                "--runs-dir so each table has one contact"
+            )
+        evaluate_grid(
+            units, runs_dir, Path(args.out), args.eval_episodes, args.eval_physics, contacts.pop()
+        )
     return 0
 
 

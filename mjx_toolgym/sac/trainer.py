@@ -21,7 +21,7 @@ import optax
 
 from mjx_toolgym.env import make_env
 from mjx_toolgym.sac import losses, networks, replay
-from mjx_toolgym.tasks import TOOLS, task_overrides
+from mjx_toolgym.tasks import CONTACT_SOLIMP, TOOLS, task_overrides
 
 EVAL_SEED_BASE = 2**30
 """Held-out evaluation episodes use keys PRNGKey(EVAL_SEED_BASE + i): a root disjoint from
@@ -61,6 +61,7 @@ class TrainConfig:
       noise_scale: multiplies the tool's observation-noise ranges.
       moving_grasp: train on the moving grasp (`tasks.MOVING_GRASP`: at every reset the tool
         shifts up to 3 mm and turns up to 3 deg in the hand), past the paper's fixed grasp.
+      contact: the tool-screw contact, "soft" or "stiff" (`tasks.CONTACT_SOLIMP`).
       time_limit_s: stop after the epoch that passes this wall time (0: no limit), then
         evaluate, checkpoint and export as at a normal end (CLI only).
       devices: train data-parallel over this many local devices (0: all); num_envs,
@@ -96,6 +97,7 @@ class TrainConfig:
     episode_length: int = 80
     noise_scale: float = 1.0
     moving_grasp: bool = False
+    contact: str = "soft"
     time_limit_s: float = 0.0
     devices: int = 0
     xla_deterministic: bool = False
@@ -189,6 +191,8 @@ def make_train_config(**overrides: Any) -> TrainConfig:
         _fail("time_limit_s", config.time_limit_s, "must be >= 0 (0: no limit)")
     if not 0.0 <= config.noise_scale <= 10.0:
         _fail("noise_scale", config.noise_scale, "must be in [0, 10]")
+    if config.contact not in CONTACT_SOLIMP:
+        _fail("contact", config.contact, f"choose one of {', '.join(CONTACT_SOLIMP)}")
     return config
 
 
