@@ -6,9 +6,12 @@
   results/cpu/bench_cpu_2core.json)
 - img/gpu_curve_normal_wrench.png: the H100 run's return and held-out success
 - img/cpu_curve_normal_wrench.png: the 400k-step CPU run's return and held-out success
-- img/fig5_pipe_wrench.png: the paper's Fig. 5 from the H100 grid (results/gpu/grid/), every
-  seed with and without anchor: training return and held-out success against env steps
-- img/grid_success_curves.png: held-out success against env steps for all four tools
+- img/fig5_pipe_wrench.png: the paper's Fig. 5 from the soft-contact H100 grid
+  (results/gpu/grid_soft/), every seed with and without anchor: training return and held-out
+  success against env steps; img/fig5_pipe_wrench_stiff.png the same from the stiff-contact
+  grid (results/gpu/grid/)
+- img/grid_success_curves.png: held-out success against env steps for all four tools (soft
+  contact); img/grid_success_curves_stiff.png the stiff-contact grid
 - img/grid_moving_grasp_curves.png: the same for the moving-grasp grid (H200,
   results/gpu/grid_moving_grasp/)
 """
@@ -57,7 +60,8 @@ def learning_curve(metrics: Path, out: Path, title: str, x_wall: bool, eval_labe
     plt.close(fig)
 
 
-GRID = RESULTS / "gpu" / "grid"
+GRID = RESULTS / "gpu" / "grid_soft"
+GRID_STIFF = RESULTS / "gpu" / "grid"
 GRID_MOVING_GRASP = RESULTS / "gpu" / "grid_moving_grasp"
 ARMS = (("anchor", "with anchor", "C0"), ("noanchor", "w/o anchor", "C3"))
 
@@ -81,11 +85,11 @@ def _held_out(ax, rows: list[dict], color: str, label: str | None, marker_size: 
     )
 
 
-def fig5(tool: str, out: Path) -> None:
+def fig5(tool: str, out: Path, grid: Path, subtitle: str) -> None:
     """The paper's Fig. 5: training return and held-out success, all seeds, both arms."""
     fig, ax = plt.subplots(1, 2, figsize=(8, 3))
     for arm, label, color in ARMS:
-        for i, rows in enumerate(_grid_seeds(tool, arm)):
+        for i, rows in enumerate(_grid_seeds(tool, arm, grid)):
             ended = [r for r in rows if r["episodes"] > 0]
             name = label if i == 0 else None
             ax[0].plot(
@@ -103,8 +107,7 @@ def fig5(tool: str, out: Path) -> None:
         a.grid(alpha=0.3)
         a.legend(fontsize=7)
     fig.suptitle(
-        f"{tool.replace('_', ' ')}, 3 seeds per arm, 2048 envs each, one H100, 2026-12-13",
-        fontsize=9,
+        f"{tool.replace('_', ' ')}, 3 seeds per arm, 2048 envs each, {subtitle}", fontsize=9
     )
     fig.tight_layout()
     fig.savefig(out, dpi=90)
@@ -176,8 +179,23 @@ def throughput(out: Path) -> None:
 
 def main() -> None:
     throughput(IMG / "throughput.png")
-    fig5("pipe_wrench", IMG / "fig5_pipe_wrench.png")
-    grid_success(IMG / "grid_success_curves.png")
+    fig5("pipe_wrench", IMG / "fig5_pipe_wrench.png", GRID, "one H100, 2026-12-14, soft contact")
+    fig5(
+        "pipe_wrench",
+        IMG / "fig5_pipe_wrench_stiff.png",
+        GRID_STIFF,
+        "one H100, 2026-12-13, stiff contact",
+    )
+    grid_success(
+        IMG / "grid_success_curves.png",
+        GRID,
+        title="soft contact, 3 seeds per arm, 2048 envs each, one H100, 2026-12-14",
+    )
+    grid_success(
+        IMG / "grid_success_curves_stiff.png",
+        GRID_STIFF,
+        title="stiff contact, 3 seeds per arm, 2048 envs each, one H100, 2026-12-13",
+    )
     grid_success(
         IMG / "grid_moving_grasp_curves.png",
         GRID_MOVING_GRASP,

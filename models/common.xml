@@ -18,7 +18,9 @@
   </visual>
   <default>
     <!-- Stiff, well-damped contacts: solimp near 1 keeps steady-state penetration under
-         the actuators' 25 N limit below 0.1 mm (measured, docs/TASKS.md). -->
+         the actuators' 25 N limit below 0.1 mm (measured, docs/TASKS.md). The envs load
+         this file with solimp dmin/dmax set to 0.8/0.9 by default (TaskConfig.contact =
+         "soft", docs/DESIGN.md); contact="stiff" keeps these values. -->
     <geom solref="0.008 1" solimp="0.99 0.999 0.001" friction="0.3 0.005 0.0001" margin="0"
           gap="0"/>
     <!-- Only tool-vs-screw pairs collide: tool geoms have contype 1, screw geoms
