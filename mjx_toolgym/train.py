@@ -28,6 +28,7 @@ from mjx_toolgym._cli import (
     package_versions,
 )
 from mjx_toolgym.sac.trainer import TrainConfig, make_train_config
+from mjx_toolgym.tasks import CONTACT_BEFORE_OPTION
 
 CONFIG_FILE_NAME = "config.json"
 CLI_ONLY = ("run_dir", "resume", "config")
@@ -205,6 +206,7 @@ def check_run_dir(run_dir: Path, config: TrainConfig, resume: bool) -> None:
             f"--run-dir={str(run_dir)!r} already holds a run (tool={saved.get('tool')!r}, "
             f"seed={saved.get('seed')!r}); pass --resume to continue it or choose another --run-dir"
         )
+    saved.setdefault("contact", CONTACT_BEFORE_OPTION)  # a run from before the option
     current = config_record(config)
     # total_steps and the cadence settings may change on resume (train longer); the rest
     # defines the run and must match.

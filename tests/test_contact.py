@@ -122,3 +122,26 @@ def test_variants_get_their_own_folders_and_settings(reproduce, tmp_path, capsys
         err = capsys.readouterr().err
         assert needle in err and err.count("\n") == 1, err
     assert not runs.exists()
+
+
+def test_a_unit_trained_on_another_contact_is_not_skipped_or_extended(reproduce, tmp_path, capsys):
+    unit = tmp_path / "runs" / "normal_wrench_anchor"
+    unit.mkdir(parents=True)
+    # As the stiff-contact grid's units were recorded: no contact field at all.
+    (unit / "config.json").write_text('{"config": {"tool": "normal_wrench", "anchor": true}}')
+    (unit / "done.json").write_text('{"env_steps_per_seed": 10, "seeds": [0]}')
+    argv = ["--quick", "--tools", "normal_wrench", "--anchor", "with", "--seeds", "0"]
+    argv += ["--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]
+    assert reproduce.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "contact='soft' differs from the 'stiff'" in err and err.count("\n") == 1
+    assert sorted(p.name for p in unit.iterdir()) == ["config.json", "done.json"]
+    # Units on two contacts in one table are refused before anything is written.
+    other = tmp_path / "runs" / "pipe_wrench_anchor"
+    other.mkdir()
+    (other / "done.json").write_text('{"env_steps_per_seed": 10, "seeds": [0], "contact": "soft"}')
+    argv = ["--eval-only", "--tools", "normal_wrench", "pipe_wrench", "--anchor", "with"]
+    argv += ["--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]
+    assert reproduce.main(argv) == 2
+    assert "different contacts (soft, stiff)" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

@@ -95,12 +95,51 @@ def finished_record(unit_dir: Path) -> dict[str, Any] | None:
     return json.loads(done_file.read_text()) if done_file.is_file() else None
 
 
+RESUMABLE_CHANGES = frozenset(
+    {
+        "total_steps",
+        "eval_every",
+        "checkpoint_every",
+        "checkpoint_buffer",
+        "time_limit_s",
+        "xla_deterministic",
+        "devices",
+    }
+)
+"""Settings a unit may change between calls (train longer, checkpoint more often)."""
+
+
+def check_unit_config(unit_dir: Path, config: trainer.TrainConfig) -> None:
+    """Refuses to resume, extend or skip a unit that was trained with other settings.
+
+    Raises:
+      UsageError: a defining setting differs from the one `unit_dir/config.json` records; a
+        unit from before the contact option counts as trained on `CONTACT_BEFORE_OPTION`.
+    """
+    saved_file = unit_dir / "config.json"
+    if not saved_file.is_file():
+        return
+    try:
+        saved = json.loads(saved_file.read_text())["config"]
+    except (json.JSONDecodeError, KeyError) as err:
+        raise UsageError(f"{saved_file} is corrupt ({err}); move the unit away") from err
+    saved.setdefault("contact", CONTACT_BEFORE_OPTION)
+    for key, value in config_record(config).items():
+        if key not in RESUMABLE_CHANGES and key in saved and saved[key] != value:
+            raise UsageError(
+                f"{unit_dir.name}: {key}={value!r} differs from the {saved[key]!r} that unit was "
+                f"trained with ({saved_file}); pass the same setting, or a new --tag or "
+                "--runs-dir for the new one"
+            )
+
+
 def train_unit(config: trainer.TrainConfig, seeds: list[int], unit_dir: Path) -> dict[str, Any]:
     """Trains `config` for every seed together under vmap; resumes from `unit_dir`.
 
     Returns:
       The unit's record: env steps per seed, wall time, device, final held-out evaluation.
     """
+    check_unit_config(unit_dir, config)
     done = finished_record(unit_dir)
     if done is not None and done["env_steps_per_seed"] >= config.total_steps:
         print(f"{unit_dir.name}: done already, skipping", flush=True)
@@ -363,17 +402,17 @@ def run(args: argparse.Namespace) -> int:
                 units.append(train_unit(config, args.seeds, unit_dir))
     if not units:
         raise UsageError(f"--runs-dir={str(runs_dir)!r} holds no finished unit: train first")
+    contacts = {unit.get("contact", CONTACT_BEFORE_OPTION) for unit in units}
+    if len(contacts) > 1 and not args.skip_eval:
+        raise UsageError(
+            f"the units in --runs-dir={str(runs_dir)!r} were trained on different contacts "
+            f"({', '.join(sorted(contacts))}); evaluate them with separate --tools or "
+            "--runs-dir so each table has one contact"
+        )
     summary = Path(args.out) / "training.json"
     summary.parent.mkdir(parents=True, exist_ok=True)
     summary.write_text(json.dumps(units, indent=2))
     if not args.skip_eval:
-        contacts = {unit.get("contact", CONTACT_BEFORE_OPTION) for unit in units}
-        if len(contacts) > 1:
-            raise UsageError(
-                f"the units in --runs-dir={str(runs_dir)!r} were trained on different contacts "
-                f"({', '.join(sorted(contacts))}); evaluate them with separate --tools or "
-                "--runs-dir so each table has one contact"
-            )
         evaluate_grid(
             units, runs_dir, Path(args.out), args.eval_episodes, args.eval_physics, contacts.pop()
         )

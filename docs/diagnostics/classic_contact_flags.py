@@ -45,7 +45,8 @@ def main(tools: list[str]) -> None:
             for seed in (0, 1, 2):
                 path = f"results/gpu/grid/{tool}_anchor/seed{seed}/policy.npz"
                 policy = load_policy(path, observation_size=obs_lib.OBSERVATION_SIZE)
-                env = make_classic_env(tool, anchor=True)
+                # The stiff-contact grid's policies, judged on the contact they trained on.
+                env = make_classic_env(tool, anchor=True, **evaluate._policy_task(policy, {}))
                 env.model.opt.disableflags |= flag
                 results = [rollout(env, policy, episode) for episode in episodes]
                 success = np.mean([r["success"] for r in results])

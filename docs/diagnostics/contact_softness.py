@@ -118,7 +118,7 @@ def contact_setting(setting: dict):
     `MjModel`) and the expert's tooltip offset all see it. The protocol's cached MJX
     functions are rebuilt on both sides of the block.
     """
-    original = assets._load_xml
+    original, presets = assets._load_xml, assets.CONTACT_SOLIMP
 
     def load(path: str):
         model = copy.deepcopy(original(path))
@@ -127,10 +127,14 @@ def contact_setting(setting: dict):
 
     evaluate._mjx_functions.cache_clear()
     assets._load_xml = load
+    # `load_model` sets solimp dmin/dmax from the task's `contact` preset after the copy
+    # (sixth session); inside the block every preset names this setting's instead.
+    assets.CONTACT_SOLIMP = {name: tuple(setting["solimp"]) for name in presets}
     try:
         yield
     finally:
         assets._load_xml = original
+        assets.CONTACT_SOLIMP = presets
         evaluate._mjx_functions.cache_clear()
 
 
