@@ -267,6 +267,8 @@ def evaluate_method(
     for engine in physics:
         outcomes, done, start = [], 0, time.time()
         for index, (controller, episodes) in enumerate(runs):
+            if hasattr(controller, "restart"):  # e.g. `SampledActions`: the same draws per engine
+                controller.restart()
             outcomes.append(RUNNERS[engine](tool, controller, episodes, anchor, **overrides))
             done += len(episodes)
             if log is not None:
@@ -308,7 +310,33 @@ def evaluate_baseline(
 
 def policy_label(policy: Any) -> str:
     """The result label of a loaded policy: "SAC", or "SAC w/o anchor" for anchor=False."""
-    return "SAC" if policy.anchor else "SAC w/o anchor"
+    label = "SAC" if policy.anchor else "SAC w/o anchor"
+    return label + SAMPLED_SUFFIX if isinstance(policy, SampledActions) else label
+
+
+SAMPLED_SUFFIX = " (sampled actions)"
+
+
+class SampledActions:
+    """A loaded policy that acts with actions sampled from its tanh-Gaussian, not the mean.
+
+    Not the paper's protocol (which, like tianshou's SAC, runs the mean action); it shows how
+    much of a policy's success its exploration noise carries. The generator is seeded with
+    `seed` and restarted before every run, so each engine sees the same stream of draws (the
+    draws still land on different states once the engines' trajectories part).
+    """
+
+    def __init__(self, policy: Any, seed: int):
+        self.policy, self.seed = policy, seed
+        self.tool, self.anchor, self.metadata = policy.tool, policy.anchor, policy.metadata
+        self.restart()
+
+    def restart(self) -> None:
+        """Starts the draws again from `seed`."""
+        self.rng = np.random.default_rng(self.seed)
+
+    def __call__(self, observation: np.ndarray) -> np.ndarray:
+        return self.policy.sample(observation, self.rng)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -365,6 +393,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         help="multiply the tools' observation noise (default 1, the paper's; policies are "
         "judged at this scale too when given)",
+    )
+    parser.add_argument(
+        "--sampled-actions",
+        action="store_true",
+        help="run the policies on actions sampled from their tanh-Gaussian (seeded per "
+        "seed's run) instead of the mean action; not the paper's protocol, a diagnostic",
     )
     parser.add_argument(
         "--contact",
@@ -450,8 +484,10 @@ def plan_jobs(args: argparse.Namespace) -> list[Job]:
     jobs = []
     for tool in tools:
         groups: dict[tuple[str, bool, tuple], list[Any]] = {}
-        for policy in policies:
+        for index, policy in enumerate(policies):
             if policy.tool == tool:
+                if args.sampled_actions:
+                    policy = SampledActions(policy, seed=index)
                 overrides = _policy_task(policy, grasp)
                 key = (policy_label(policy), policy.anchor, tuple(sorted(overrides.items())))
                 groups.setdefault(key, []).append(policy)

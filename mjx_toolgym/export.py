@@ -92,8 +92,15 @@ def export_policy(path: str | Path, actor_params: Any, normalizer: Any, config: 
     return path
 
 
+LOG_STD_RANGE = (-5.0, 2.0)
+"""The actor's log-std bounds (`sac.networks.LOG_STD_MIN/MAX`, kept here so that a policy
+runs without jax; tests/test_export.py checks they agree)."""
+
+
 class NumpyPolicy:
     """A loaded policy: `policy(obs) -> action`, deterministic, for (15,) or (N, 15) inputs.
+
+    `policy.sample(obs, rng)` draws from the same tanh-Gaussian the policy trained with.
 
     Attributes:
       tool, anchor, observation_size, action_size, metadata.
@@ -112,6 +119,17 @@ class NumpyPolicy:
         self._normalize = metadata["normalize_obs"]
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """The mean action, squashed: what the evaluation protocol runs."""
+        mean, _ = self.distribution(obs)
+        return np.tanh(mean)
+
+    def sample(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """An action drawn from the policy's tanh-Gaussian, as in training; `rng` draws it."""
+        mean, log_std = self.distribution(obs)
+        return np.tanh(mean + np.exp(log_std) * rng.standard_normal(mean.shape))
+
+    def distribution(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(mean, log_std) of the pre-tanh Gaussian, each (..., action_size)."""
         x = np.asarray(obs, np.float32)
         if x.shape[-1] != self.observation_size:
             raise PolicyFileError(
@@ -124,7 +142,11 @@ class NumpyPolicy:
             x = np.maximum(x @ kernel + bias, 0.0)
         kernel, bias = self._layers[-1]
         out = x @ kernel + bias
-        return np.tanh(out[..., : self.action_size])
+        size = self.action_size
+        low, high = LOG_STD_RANGE
+        # The actor's bounded log-std: a tanh rescale into [low, high] (networks.Actor).
+        log_std = low + 0.5 * (high - low) * (np.tanh(out[..., size : 2 * size]) + 1.0)
+        return out[..., :size], log_std
 
 
 def load_policy(

@@ -195,3 +195,20 @@ def test_module_entry_point_refuses_bad_input():
         f"(default {evaluate.POLICY_INSTANCES} per policy, {evaluate.BASELINE_INSTANCES} "
         "per baseline)"
     ]
+
+
+def test_sampled_actions_are_labelled_seeded_and_differ_from_the_mean(policies):
+    argv = ["--policy", str(policies["anchor"]), "--policy", str(policies["anchor"])]
+    args = evaluate.build_parser().parse_args([*argv, "--episodes", "3", "--sampled-actions"])
+    (job,) = evaluate.plan_jobs(args)
+    assert job.method == "SAC (sampled actions)" and len(job.runs) == 2
+    first, second = (controller for controller, _ in job.runs)
+    observation = np.full(15, 0.05)
+    a = first(observation)
+    first.restart()
+    # Restarted, a run draws the same actions again; another seed's run draws others.
+    np.testing.assert_array_equal(first(observation), a)
+    assert not np.allclose(second(observation), a)
+    assert not np.allclose(a, first.policy(observation))
+    result = evaluate.evaluate_method(job.method, job.tool, job.runs, physics=("mujoco",), log=None)
+    assert result["mujoco"]["instances"] == 6

@@ -10,7 +10,13 @@ import numpy as np
 import pytest
 
 from mjx_toolgym import TOOLS
-from mjx_toolgym.export import FORMAT_VERSION, PolicyFileError, export_policy, load_policy
+from mjx_toolgym.export import (
+    FORMAT_VERSION,
+    LOG_STD_RANGE,
+    PolicyFileError,
+    export_policy,
+    load_policy,
+)
 from mjx_toolgym.export import main as export_main
 from mjx_toolgym.sac import networks, trainer
 
@@ -39,6 +45,16 @@ def test_numpy_policy_matches_the_jax_actor(tool, tmp_path):
     )
     np.testing.assert_allclose(policy(obs), np.asarray(expected), atol=1e-5)
     np.testing.assert_allclose(policy(obs[3]), np.asarray(expected[3]), atol=1e-5)
+    # The log-std head comes along: sampled actions follow the training distribution.
+    mean, log_std = nets.actor.apply(actor_params, networks.normalize(norm, jnp.asarray(obs)))
+    got_mean, got_log_std = policy.distribution(obs)
+    np.testing.assert_allclose(got_mean, np.asarray(mean), atol=1e-5)
+    np.testing.assert_allclose(got_log_std, np.asarray(log_std), atol=1e-5)
+    assert LOG_STD_RANGE == (networks.LOG_STD_MIN, networks.LOG_STD_MAX)
+    draws = policy.sample(obs, np.random.default_rng(0))
+    noise = np.random.default_rng(0).standard_normal(got_mean.shape)
+    np.testing.assert_allclose(draws, np.tanh(got_mean + np.exp(got_log_std) * noise), atol=1e-6)
+    assert draws.shape == (256, 4) and not np.allclose(draws, policy(obs))
     assert (policy.tool, policy.anchor, policy.observation_size, policy.action_size) == (
         tool,
         True,

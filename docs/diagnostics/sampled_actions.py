@@ -5,9 +5,10 @@
 For each seed of UNIT_DIR (default results/gpu/grid_soft/screwdriver_anchor, the
 soft-contact grid's screwdriver), runs the exported policy on the protocol's first N
 classic-MuJoCo instances twice: with the mean action, as the protocol does, and with actions
-sampled from the policy's tanh-Gaussian (the actor's own log-std head, which the export
-keeps; numpy generator seeded per instance). For the failures of the deterministic run it
-also records where the true tooltip ended, in the screw's frame (x along the slot or the
+sampled from the policy's tanh-Gaussian (`NumpyPolicy.sample`; a numpy generator seeded
+per instance). `python -m mjx_toolgym.evaluate --sampled-actions` gives the success rates in
+both engines; this script adds, for the failures of the deterministic run, where the true
+tooltip ended, in the screw's frame (x along the slot or the
 head's first flat, y across, z above the seat). A diagnostic for docs/RESULTS.md, not part
 of the product: the protocol stays deterministic.
 """
@@ -25,21 +26,6 @@ from mjx_toolgym import evaluate
 from mjx_toolgym import obs as obs_lib
 from mjx_toolgym.classic import make_classic_env
 from mjx_toolgym.export import load_policy
-from mjx_toolgym.sac.networks import LOG_STD_MAX, LOG_STD_MIN
-
-
-def actor_outputs(policy, observation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(mean, log_std) of the exported actor, in numpy, as `networks.Actor` computes them."""
-    x = np.asarray(observation, np.float32)
-    if policy._normalize:
-        x = np.clip((x - policy._mean) / policy._std, -10.0, 10.0)
-    for kernel, bias in policy._layers[:-1]:
-        x = np.maximum(x @ kernel + bias, 0.0)
-    kernel, bias = policy._layers[-1]
-    out = x @ kernel + bias
-    size = policy.action_size
-    log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (np.tanh(out[size:]) + 1.0)
-    return out[:size], log_std
 
 
 def run(policy, env, episodes, sampled: bool) -> list[dict]:
@@ -49,11 +35,7 @@ def run(policy, env, episodes, sampled: bool) -> list[dict]:
         observation, info = env.reset(options={"episode": episode})
         done = False
         while not done:
-            if sampled:
-                mean, log_std = actor_outputs(policy, observation)
-                action = np.tanh(mean + np.exp(log_std) * rng.standard_normal(mean.shape))
-            else:
-                action = policy(observation)
+            action = policy.sample(observation, rng) if sampled else policy(observation)
             observation, _, terminated, truncated, info = env.step(np.asarray(action, np.float64))
             done = terminated or truncated
         tip, _ = obs_lib.tooltip_pose(np, env.data.qpos[:4], env.tooltip_offset)
