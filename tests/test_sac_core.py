@@ -397,3 +397,21 @@ def test_sac_learns_a_one_step_bandit():
     assert _bandit_score(random_action, eval_obs) < -0.33
     assert _bandit_score(deterministic_action(actor_params, nets.actor, eval_obs), eval_obs) < -0.2
     assert _bandit_score(deterministic_action(trained, nets.actor, eval_obs), eval_obs) > -0.05
+
+
+def test_target_entropy_holds_then_moves_linearly_then_holds():
+    from mjx_toolgym.sac.trainer import make_train_config, target_entropy_at
+
+    constant = make_train_config()
+    assert [float(target_entropy_at(constant, n)) for n in (0, 10**7)] == [-4.0, -4.0]
+    annealed = make_train_config(
+        target_entropy_final_per_dim=-3.0,
+        target_entropy_anneal_from=1000,
+        target_entropy_anneal_steps=2000,
+    )
+    values = [float(target_entropy_at(annealed, n)) for n in (0, 1000, 2000, 3000, 10**6)]
+    assert values == pytest.approx([-4.0, -4.0, -8.0, -12.0, -12.0])
+    jump = make_train_config(target_entropy_final_per_dim=-2.0, target_entropy_anneal_from=500)
+    assert [float(target_entropy_at(jump, n)) for n in (499, 500)] == [-4.0, -8.0]
+    with pytest.raises(ValueError, match="target_entropy_anneal_steps=-1"):
+        make_train_config(target_entropy_anneal_steps=-1)

@@ -50,6 +50,12 @@ class TrainConfig:
       alpha_lr: Adam learning rate of the log-temperature.
       init_alpha: starting temperature.
       target_entropy_per_dim: target entropy per action dimension (total = this x 4).
+      target_entropy_final_per_dim: where the target entropy per dimension ends up; equal to
+        `target_entropy_per_dim` (the default) keeps it constant. A lower value makes the
+        mean action carry the policy late in training, as the deterministic evaluation needs.
+      target_entropy_anneal_from: env steps (per seed) at which the target starts to move.
+      target_entropy_anneal_steps: env steps (per seed) it takes to move linearly from
+        `target_entropy_per_dim` to `target_entropy_final_per_dim` (0: a jump).
       hidden: sizes of the hidden layers of actor and critics (paper: 256, 256).
       normalize_obs: normalise observations with running statistics.
       steps_per_epoch: vectorised env steps per jitted epoch (between logs).
@@ -87,6 +93,9 @@ class TrainConfig:
     alpha_lr: float = 3e-4
     init_alpha: float = 0.1
     target_entropy_per_dim: float = -1.0
+    target_entropy_final_per_dim: float = -1.0
+    target_entropy_anneal_from: int = 0
+    target_entropy_anneal_steps: int = 0
     hidden: tuple[int, ...] = (256, 256)
     normalize_obs: bool = True
     steps_per_epoch: int = 50
@@ -109,7 +118,23 @@ class TrainConfig:
 
     @property
     def target_entropy(self) -> float:
+        """The target entropy at the start (the whole run's, unless it is annealed)."""
         return self.target_entropy_per_dim * 4
+
+
+def target_entropy_at(config: TrainConfig, env_steps: jax.Array) -> jax.Array:
+    """The temperature's target entropy (all 4 action dimensions) after `env_steps` per seed.
+
+    Constant `target_entropy_per_dim` x 4 until `target_entropy_anneal_from`, then linear to
+    `target_entropy_final_per_dim` x 4 over `target_entropy_anneal_steps`, then constant.
+    """
+    start, final = config.target_entropy_per_dim, config.target_entropy_final_per_dim
+    elapsed = jnp.asarray(env_steps, jnp.float32) - config.target_entropy_anneal_from
+    if config.target_entropy_anneal_steps > 0:
+        fraction = jnp.clip(elapsed / config.target_entropy_anneal_steps, 0.0, 1.0)
+    else:
+        fraction = (elapsed >= 0).astype(jnp.float32)
+    return 4.0 * (start + (final - start) * fraction)
 
 
 def _fail(field: str, value: Any, fix: str) -> None:
@@ -163,6 +188,10 @@ def make_train_config(**overrides: Any) -> TrainConfig:
         _fail("discount", config.discount, "must be in (0, 1)")
     if not 0.0 < config.tau <= 1.0:
         _fail("tau", config.tau, "must be in (0, 1]")
+    for name in ("target_entropy_anneal_from", "target_entropy_anneal_steps"):
+        value = getattr(config, name)
+        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+            _fail(name, value, "must be a non-negative number of env steps per seed")
     for name in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha"):
         if not getattr(config, name) > 0:
             _fail(name, getattr(config, name), "must be > 0")
@@ -332,7 +361,7 @@ def make_train_fns(config: TrainConfig, mesh: Any = None) -> TrainFns:
         updates, actor_opt = actor_tx.update(actor_grads, state.actor_opt)
         actor_params = optax.apply_updates(state.actor_params, updates)
         alpha_loss, alpha_grad = jax.value_and_grad(losses.alpha_loss)(
-            state.log_alpha, actor_aux["log_prob"], config.target_entropy
+            state.log_alpha, actor_aux["log_prob"], target_entropy_at(config, state.env_steps)
         )
         updates, alpha_opt = alpha_tx.update(alpha_grad, state.alpha_opt)
         log_alpha = optax.apply_updates(state.log_alpha, updates)
