@@ -96,6 +96,7 @@ def test_a_run_stopped_midway_keeps_what_it_measured(tmp_path, monkeypatch):
     assert not list(tmp_path.glob("*.partial"))
 
 
+@pytest.mark.slow
 def test_threshold_only_run_skips_throughput_and_stops_on_time(tmp_path, monkeypatch):
     monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", jax.config.jax_compilation_cache_dir)
     argv = ["--num-envs", "2", "--steps", "3", "--classic-steps", "50", "--repeats", "1"]
