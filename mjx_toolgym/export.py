@@ -38,7 +38,13 @@ def _dense_layers(actor_params: Any) -> list[tuple[np.ndarray, np.ndarray]]:
     ]
 
 
-def export_policy(path: str | Path, actor_params: Any, normalizer: Any, config: Any) -> Path:
+def export_policy(
+    path: str | Path,
+    actor_params: Any,
+    normalizer: Any,
+    config: Any,
+    selection: dict[str, Any] | None = None,
+) -> Path:
     """Writes the deterministic policy of a trained actor to `path` (atomically).
 
     Args:
@@ -46,6 +52,9 @@ def export_policy(path: str | Path, actor_params: Any, normalizer: Any, config: 
       actor_params: the actor's Flax params.
       normalizer: the observation normaliser state (mean, var).
       config: the run's `TrainConfig`.
+      selection: how this actor was chosen among the run's (recorded as
+        `metadata["selection"]`), e.g. its held-out success and env steps; None for the
+        run's last actor.
 
     Returns:
       The path written.
@@ -75,6 +84,7 @@ def export_policy(path: str | Path, actor_params: Any, normalizer: Any, config: 
         "train_config": {
             k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()
         },
+        "selection": selection,
         "versions": package_versions(
             ("mjx_toolgym", "jax", "flax", "mujoco", "mujoco-mjx", "numpy"), python=False
         ),

@@ -9,6 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mjx_toolgym.export import load_policy
+
 SCRIPT = Path(__file__).resolve().parents[1] / "train" / "reproduce_paper.py"
 
 
@@ -38,6 +40,21 @@ def test_bad_options_exit_2_before_anything_runs(reproduce, tmp_path, capsys):
     assert not runs.exists()
 
 
+def test_select_best_needs_the_best_policy_files(reproduce, tmp_path, capsys):
+    unit = tmp_path / "runs" / "normal_wrench_anchor"
+    (unit / "seed0").mkdir(parents=True)
+    (unit / "done.json").write_text(
+        '{"unit": "normal_wrench_anchor", "seeds": [0], "moving_grasp": false, '
+        '"contact": "soft", "env_steps_per_seed": 10}'
+    )
+    argv = ["--eval-only", "--select", "best", "--tools", "normal_wrench", "--anchor", "with"]
+    argv += ["--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]
+    assert reproduce.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "policy_best.npz is missing" in err and "--select final" in err
+    assert not (tmp_path / "out").exists()
+
+
 @pytest.mark.slow
 def test_trains_seeds_together_skips_finished_units_and_evaluates(reproduce, tmp_path, capsys):
     runs, out = tmp_path / "runs", tmp_path / "results"
@@ -56,6 +73,13 @@ def test_trains_seeds_together_skips_finished_units_and_evaluates(reproduce, tmp
     for seed in (0, 1):
         rows = (anchor / f"seed{seed}" / "metrics.jsonl").read_text().splitlines()
         assert [json.loads(r)["env_steps"] for r in rows] == [800, 1600]
+        # The best held-out actor so far is kept beside the final one, with how it was chosen.
+        evals = [json.loads(r) for r in rows]
+        evals = [(r["eval_success"], r["env_steps"]) for r in evals if "eval_success" in r]
+        best = max(evals, key=lambda e: e[0])  # the first of equals, as the rule keeps
+        selection = load_policy(anchor / f"seed{seed}" / "policy_best.npz").metadata["selection"]
+        assert (selection["held_out_success"], selection["env_steps"]) == best
+        assert reproduce.best_score(anchor / f"seed{seed}" / "policy_best.npz") == best[0]
     capsys.readouterr()
 
     assert reproduce.main([*common, "--skip-eval", "--total-steps", "1600"]) == 0
@@ -79,6 +103,11 @@ def test_trains_seeds_together_skips_finished_units_and_evaluates(reproduce, tmp
     assert (out / "paper" / "success_bars.png").is_file()
     assert len(json.loads((out / "training.json").read_text())) == 2
     capsys.readouterr()
+    best_out = tmp_path / "best"
+    argv = [*common[:-2], "--out", str(best_out), *evaluate, "--select", "best", "--anchor", "with"]
+    assert reproduce.main(argv) == 0
+    assert "policy_best.npz" in capsys.readouterr().out
+    assert (best_out / "paper" / "results.json").is_file()
 
     # A longer --total-steps extends a finished unit from its last checkpoint.
     extend = ["--skip-eval", "--anchor", "with", "--total-steps", "3200", "--checkpoint-buffer"]

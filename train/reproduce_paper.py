@@ -133,6 +133,42 @@ def check_unit_config(unit_dir: Path, config: trainer.TrainConfig) -> None:
             )
 
 
+BEST_POLICY = "policy_best.npz"
+"""Beside each seed's final `policy.npz`: its actor at the held-out evaluation with the
+highest success so far (MJX, `config.eval_episodes` instances from the held-out keys, which
+are disjoint from the protocol's instances; a tie keeps the earlier one)."""
+
+
+def best_score(path: Path) -> float:
+    """The held-out success `path` (a `BEST_POLICY` file) was chosen with; -1 if none."""
+    if not path.is_file():
+        return -1.0
+    from mjx_toolgym.export import load_policy
+
+    return float((load_policy(path).metadata.get("selection") or {}).get("held_out_success", -1))
+
+
+def keep_best(unit_dir, seeds, state, config, metrics, env_steps, best) -> None:
+    """Exports each seed's actor whose held-out success beats that seed's best so far."""
+    for i, seed in enumerate(seeds):
+        success = float(metrics["eval_success"][i])
+        if success > best[seed]:
+            best[seed] = success
+            selection = {
+                "rule": "highest held-out success (MJX, held-out keys) at an evaluation",
+                "held_out_success": success,
+                "env_steps": int(env_steps[i]),
+                "held_out_episodes": config.eval_episodes,
+            }
+            export_policy(
+                unit_dir / f"seed{seed}" / BEST_POLICY,
+                _seed_slice(state.actor_params, i),
+                _seed_slice(state.normalizer, i),
+                dataclasses.replace(config, seed=seed),
+                selection,
+            )
+
+
 def train_unit(config: trainer.TrainConfig, seeds: list[int], unit_dir: Path) -> dict[str, Any]:
     """Trains `config` for every seed together under vmap; resumes from `unit_dir`.
 
@@ -179,6 +215,7 @@ def train_unit(config: trainer.TrainConfig, seeds: list[int], unit_dir: Path) ->
     loggers = [
         MetricsLogger(unit_dir / f"seed{seed}", start_epoch > 0, start_epoch) for seed in seeds
     ]
+    best = {seed: best_score(unit_dir / f"seed{seed}" / BEST_POLICY) for seed in seeds}
     device = jax.devices()[0]
     print(
         f"{unit_dir.name}: {len(seeds)} seeds x {config.num_envs} envs on {device.device_kind}, "
@@ -207,6 +244,7 @@ def train_unit(config: trainer.TrainConfig, seeds: list[int], unit_dir: Path) ->
                 epoch + 1, {**row, "env_steps": int(env_steps[i]), "wall_s": time.time() - start}
             )
         if "eval_success" in metrics:
+            keep_best(unit_dir, seeds, state, config, metrics, env_steps, best)
             final_eval = {
                 k: [float(x) for x in v] for k, v in metrics.items() if k.startswith("eval_")
             }
@@ -255,11 +293,13 @@ def evaluate_grid(
     episodes: int | None,
     physics: str = "both",
     contact: str | None = None,
+    policy_file: str = "policy.npz",
 ):
     """Evaluates every trained policy and the baselines with `mjx_toolgym.evaluate`.
 
     `contact` (None: evaluate's defaults) judges the policies and the baselines on that
-    contact; give the one the units trained on.
+    contact; give the one the units trained on. `policy_file` is each seed's file to judge:
+    the final `policy.npz` or `BEST_POLICY`.
     """
     from mjx_toolgym import evaluate
 
@@ -269,7 +309,7 @@ def evaluate_grid(
             if unit["moving_grasp"] != moving:
                 continue
             for seed in unit["seeds"]:
-                argv += ["--policy", str(runs_dir / unit["unit"] / f"seed{seed}" / "policy.npz")]
+                argv += ["--policy", str(runs_dir / unit["unit"] / f"seed{seed}" / policy_file)]
         argv += ["--baseline", "pc", "--baseline", "pc_prior", "--tool", "all"]
         argv += ["--physics", physics, "--out", str(out / ("moving_grasp" if moving else "paper"))]
         if moving:
@@ -328,6 +368,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--tag", default="", help="suffix of the unit folders (a variant of the grid's settings)"
+    )
+    parser.add_argument(
+        "--select",
+        default="final",
+        choices=("final", "best"),
+        help="which actor of each seed to evaluate: the last (policy.npz, default) or the one "
+        f"with the best held-out success during training ({BEST_POLICY})",
     )
     parser.add_argument("--moving-grasp", action="store_true", help="add the moving-grasp grid")
     parser.add_argument("--only-moving-grasp", action="store_true", help="only that grid")
@@ -409,12 +456,28 @@ def run(args: argparse.Namespace) -> int:
             f"({', '.join(sorted(contacts))}); evaluate them with separate --tools or "
             "--runs-dir so each table has one contact"
         )
+    policy_file = BEST_POLICY if args.select == "best" else "policy.npz"
+    if not args.skip_eval:
+        for unit in units:
+            for seed in unit["seeds"]:
+                path = runs_dir / unit["unit"] / f"seed{seed}" / policy_file
+                if not path.is_file():
+                    raise UsageError(
+                        f"--select {args.select}: {path} is missing (units trained before "
+                        f"{BEST_POLICY} existed have none); evaluate them with --select final"
+                    )
     summary = Path(args.out) / "training.json"
     summary.parent.mkdir(parents=True, exist_ok=True)
     summary.write_text(json.dumps(units, indent=2))
     if not args.skip_eval:
         evaluate_grid(
-            units, runs_dir, Path(args.out), args.eval_episodes, args.eval_physics, contacts.pop()
+            units,
+            runs_dir,
+            Path(args.out),
+            args.eval_episodes,
+            args.eval_physics,
+            contacts.pop(),
+            policy_file,
         )
     return 0
 
