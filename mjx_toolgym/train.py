@@ -206,11 +206,17 @@ def check_run_dir(run_dir: Path, config: TrainConfig, resume: bool) -> None:
             f"--run-dir={str(run_dir)!r} already holds a run (tool={saved.get('tool')!r}, "
             f"seed={saved.get('seed')!r}); pass --resume to continue it or choose another --run-dir"
         )
-    saved.setdefault("contact", CONTACT_BEFORE_OPTION)  # a run from before the option
-    current = config_record(config)
-    # total_steps and the cadence settings may change on resume (train longer); the rest
-    # defines the run and must match.
-    free = {
+    changed = first_changed_setting(saved, config)
+    if changed is not None:
+        key, value, before = changed
+        raise UsageError(
+            f"--resume: {key}={value!r} differs from the saved run's {before!r} in "
+            f"{run_dir}; use the saved value or a new --run-dir"
+        )
+
+
+RESUMABLE_SETTINGS = frozenset(
+    {
         "total_steps",
         "eval_every",
         "checkpoint_every",
@@ -219,12 +225,26 @@ def check_run_dir(run_dir: Path, config: TrainConfig, resume: bool) -> None:
         "xla_deterministic",
         "devices",
     }
-    for key, value in current.items():
-        if key not in free and saved.get(key) != value:
-            raise UsageError(
-                f"--resume: {key}={value!r} differs from the saved run's {saved.get(key)!r} in "
-                f"{run_dir}; use the saved value or a new --run-dir"
-            )
+)
+"""Settings a run may change when it is resumed or extended (train longer, checkpoint more
+often); every other setting defines the run and must match."""
+
+
+def first_changed_setting(saved: dict[str, Any], config: TrainConfig) -> tuple | None:
+    """The first defining setting of `config` that differs from a saved run's record.
+
+    A setting the record lacks was added after the run was written, so the run had its
+    default; `contact` alone is read as `CONTACT_BEFORE_OPTION`, the contact of every run
+    before the option existed.
+
+    Returns:
+      (name, value in `config`, value the run had), or None if the run matches.
+    """
+    record = {**config_record(TrainConfig()), "contact": CONTACT_BEFORE_OPTION, **saved}
+    for key, value in config_record(config).items():
+        if key not in RESUMABLE_SETTINGS and record.get(key) != value:
+            return key, value, record.get(key)
+    return None
 
 
 def env_batch_nbytes(fns: Any, num_envs: int) -> int:

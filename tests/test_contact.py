@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-import importlib.util
+import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,8 +16,6 @@ from mjx_toolgym.expert import expert_policy
 from mjx_toolgym.export import load_policy
 from mjx_toolgym.sac.trainer import make_train_config
 from mjx_toolgym.tasks import CONTACT_SOLIMP, make_task_config, task_overrides
-
-SCRIPT = Path(__file__).resolve().parents[1] / "train" / "reproduce_paper.py"
 
 
 @pytest.mark.parametrize("contact", sorted(CONTACT_SOLIMP))
@@ -96,14 +93,6 @@ def test_policies_are_judged_on_their_own_contact(tmp_path):
     assert [job.task_overrides.get("contact", "soft") for job in jobs] == ["soft", "soft"]
 
 
-@pytest.fixture(scope="module")
-def reproduce():
-    spec = importlib.util.spec_from_file_location("reproduce_paper", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_variants_get_their_own_folders_and_settings(reproduce, tmp_path, capsys):
     assert reproduce.unit_name("screwdriver", True, False, "te2") == "screwdriver_anchor_te2"
     assert reproduce.unit_name("screwdriver", False, True) == "screwdriver_noanchor_grasp"
@@ -127,8 +116,12 @@ def test_variants_get_their_own_folders_and_settings(reproduce, tmp_path, capsys
 def test_a_unit_trained_on_another_contact_is_not_skipped_or_extended(reproduce, tmp_path, capsys):
     unit = tmp_path / "runs" / "normal_wrench_anchor"
     unit.mkdir(parents=True)
-    # As the stiff-contact grid's units were recorded: no contact field at all.
-    (unit / "config.json").write_text('{"config": {"tool": "normal_wrench", "anchor": true}}')
+    # As the stiff-contact grid's units were recorded: every setting but the contact field.
+    record = reproduce.config_record(
+        make_train_config(**reproduce.QUICK, tool="normal_wrench", anchor=True)
+    )
+    del record["contact"]
+    (unit / "config.json").write_text(json.dumps({"config": record}))
     (unit / "done.json").write_text('{"env_steps_per_seed": 10, "seeds": [0]}')
     argv = ["--quick", "--tools", "normal_wrench", "--anchor", "with", "--seeds", "0"]
     argv += ["--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]

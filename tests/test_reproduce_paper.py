@@ -2,24 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from mjx_toolgym.export import load_policy
-
-SCRIPT = Path(__file__).resolve().parents[1] / "train" / "reproduce_paper.py"
-
-
-@pytest.fixture(scope="module")
-def reproduce():
-    spec = importlib.util.spec_from_file_location("reproduce_paper", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def test_bad_options_exit_2_before_anything_runs(reproduce, tmp_path, capsys):

@@ -35,7 +35,7 @@ from mjx_toolgym.export import export_policy
 from mjx_toolgym.sac import checkpoint, trainer
 from mjx_toolgym.sac.logger import MetricsLogger
 from mjx_toolgym.tasks import CONTACT_BEFORE_OPTION, TOOLS
-from mjx_toolgym.train import config_record, load_config_file
+from mjx_toolgym.train import config_record, first_changed_setting, load_config_file
 
 QUICK = dict(
     num_envs=16,
@@ -95,26 +95,12 @@ def finished_record(unit_dir: Path) -> dict[str, Any] | None:
     return json.loads(done_file.read_text()) if done_file.is_file() else None
 
 
-RESUMABLE_CHANGES = frozenset(
-    {
-        "total_steps",
-        "eval_every",
-        "checkpoint_every",
-        "checkpoint_buffer",
-        "time_limit_s",
-        "xla_deterministic",
-        "devices",
-    }
-)
-"""Settings a unit may change between calls (train longer, checkpoint more often)."""
-
-
 def check_unit_config(unit_dir: Path, config: trainer.TrainConfig) -> None:
     """Refuses to resume, extend or skip a unit that was trained with other settings.
 
     Raises:
-      UsageError: a defining setting differs from the one `unit_dir/config.json` records; a
-        unit from before the contact option counts as trained on `CONTACT_BEFORE_OPTION`.
+      UsageError: a defining setting differs from the one `unit_dir/config.json` records
+        (`train.first_changed_setting` says how an older record is read).
     """
     saved_file = unit_dir / "config.json"
     if not saved_file.is_file():
@@ -123,14 +109,14 @@ def check_unit_config(unit_dir: Path, config: trainer.TrainConfig) -> None:
         saved = json.loads(saved_file.read_text())["config"]
     except (json.JSONDecodeError, KeyError) as err:
         raise UsageError(f"{saved_file} is corrupt ({err}); move the unit away") from err
-    saved.setdefault("contact", CONTACT_BEFORE_OPTION)
-    for key, value in config_record(config).items():
-        if key not in RESUMABLE_CHANGES and key in saved and saved[key] != value:
-            raise UsageError(
-                f"{unit_dir.name}: {key}={value!r} differs from the {saved[key]!r} that unit was "
-                f"trained with ({saved_file}); pass the same setting, or a new --tag or "
-                "--runs-dir for the new one"
-            )
+    changed = first_changed_setting(saved, config)
+    if changed is not None:
+        key, value, before = changed
+        raise UsageError(
+            f"{unit_dir.name}: {key}={value!r} differs from the {before!r} that unit was "
+            f"trained with ({saved_file}); pass the same setting, or a new --tag or "
+            "--runs-dir for the new one"
+        )
 
 
 BEST_POLICY = "policy_best.npz"
