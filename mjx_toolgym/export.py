@@ -130,8 +130,7 @@ class NumpyPolicy:
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """The mean action, squashed: what the evaluation protocol runs."""
-        mean, _ = self.distribution(obs)
-        return np.tanh(mean)
+        return np.tanh(self._outputs(obs)[..., : self.action_size])
 
     def sample(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """An action drawn from the policy's tanh-Gaussian, as in training; `rng` draws it."""
@@ -140,6 +139,15 @@ class NumpyPolicy:
 
     def distribution(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(mean, log_std) of the pre-tanh Gaussian, each (..., action_size)."""
+        out = self._outputs(obs)
+        size = self.action_size
+        low, high = LOG_STD_RANGE
+        # The actor's bounded log-std: a tanh rescale into [low, high] (networks.Actor).
+        log_std = low + 0.5 * (high - low) * (np.tanh(out[..., size : 2 * size]) + 1.0)
+        return out[..., :size], log_std
+
+    def _outputs(self, obs: np.ndarray) -> np.ndarray:
+        """The last layer's raw outputs: the mean, then the unbounded log-std."""
         x = np.asarray(obs, np.float32)
         if x.shape[-1] != self.observation_size:
             raise PolicyFileError(
@@ -151,12 +159,7 @@ class NumpyPolicy:
         for kernel, bias in self._layers[:-1]:
             x = np.maximum(x @ kernel + bias, 0.0)
         kernel, bias = self._layers[-1]
-        out = x @ kernel + bias
-        size = self.action_size
-        low, high = LOG_STD_RANGE
-        # The actor's bounded log-std: a tanh rescale into [low, high] (networks.Actor).
-        log_std = low + 0.5 * (high - low) * (np.tanh(out[..., size : 2 * size]) + 1.0)
-        return out[..., :size], log_std
+        return x @ kernel + bias
 
 
 def load_policy(

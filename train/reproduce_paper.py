@@ -31,7 +31,7 @@ import jax.numpy as jnp
 
 from mjx_toolgym._cli import UsageError, enable_compile_cache, one_line_parser
 from mjx_toolgym.evaluate import PHYSICS
-from mjx_toolgym.export import export_policy
+from mjx_toolgym.export import export_policy, load_policy
 from mjx_toolgym.sac import checkpoint, trainer
 from mjx_toolgym.sac.logger import MetricsLogger
 from mjx_toolgym.tasks import CONTACT_BEFORE_OPTION, TOOLS
@@ -129,8 +129,6 @@ def best_score(path: Path) -> float:
     """The held-out success `path` (a `BEST_POLICY` file) was chosen with; -1 if none."""
     if not path.is_file():
         return -1.0
-    from mjx_toolgym.export import load_policy
-
     return float((load_policy(path).metadata.get("selection") or {}).get("held_out_success", -1))
 
 
