@@ -59,7 +59,13 @@ from mjx_toolgym import obs as obs_lib
 from mjx_toolgym._cli import enable_compile_cache, package_versions
 from mjx_toolgym.classic import make_classic_env
 from mjx_toolgym.env import make_env, random_rollout
-from mjx_toolgym.sac.trainer import TrainConfig, eval_keys, make_train_config, make_train_fns
+from mjx_toolgym.sac.trainer import (
+    UPDATE_ORDERS,
+    TrainConfig,
+    eval_keys,
+    make_train_config,
+    make_train_fns,
+)
 from mjx_toolgym.tasks import TOOLS
 
 PROG = "python -m mjx_toolgym.bench"
@@ -211,6 +217,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         type=_positive_float,
         default=None,
         help="time-to-threshold: wall-time budget per trainer",
+    )
+    train.add_argument(
+        "--train-update-order",
+        choices=(*UPDATE_ORDERS, "both"),
+        default=d.update_order,
+        help="the project's update order (TrainConfig.update_order); both: time each",
     )
     train.add_argument(
         "--train-skip-throughput",
@@ -414,11 +426,32 @@ def train_settings(args: argparse.Namespace) -> dict[str, Any]:
         "eval_envs": args.train_eval_envs,
         "episode_length": TrainConfig().episode_length,
         "buffer_capacity": max(TrainConfig().buffer_capacity, args.train_learning_starts),
+        "update_orders": list(
+            UPDATE_ORDERS if args.train_update_order == "both" else (args.train_update_order,)
+        ),
     }
 
 
-def _project_config(tool: str, settings: dict[str, Any]) -> TrainConfig:
+def project_key(update_order: str) -> str:
+    """The result key of the project's SAC in one update order ("project" for the default)."""
+    return "project" if update_order == TrainConfig().update_order else f"project_{update_order}"
+
+
+def _trainer_rows(section: dict[str, Any]) -> list[tuple[str, str]]:
+    """(result key, table label) of every trainer in a `--train` section, in order."""
+    rows = [
+        (key, "project SAC" if key == "project" else f"project SAC ({key.split('_', 1)[1]})")
+        for key in section
+        if key.startswith("project")
+    ]
+    return [*rows, ("brax", "brax SAC")]
+
+
+def _project_config(
+    tool: str, settings: dict[str, Any], update_order: str | None = None
+) -> TrainConfig:
     return make_train_config(
+        update_order=update_order or TrainConfig().update_order,
         tool=tool,
         num_envs=settings["num_envs"],
         batch_size=settings["batch_size"],
@@ -442,13 +475,15 @@ def _timed(fn: Callable, *args: Any) -> tuple[Any, float]:
     return out, time.perf_counter() - start
 
 
-def bench_project_sac(tool: str, settings: dict[str, Any]) -> dict[str, Any]:
+def bench_project_sac(
+    tool: str, settings: dict[str, Any], update_order: str | None = None
+) -> dict[str, Any]:
     """Times the project's SAC epochs: compile (first minus steady call) and steady rates.
 
     After the first epoch, untimed epochs run until the buffer holds `learning_starts`
     transitions, so every timed epoch does all its gradient steps.
     """
-    config = _project_config(tool, settings)
+    config = _project_config(tool, settings, update_order)
     fns = make_train_fns(config)
     epoch_fn = jax.jit(fns.epoch, donate_argnums=0)
     state, init_s = _timed(jax.jit(fns.init), jax.random.PRNGKey(config.seed))
@@ -512,10 +547,14 @@ def bench_brax_sac(tool: str, settings: dict[str, Any]) -> dict[str, Any]:
 
 
 def _project_to_threshold(
-    tool: str, settings: dict[str, Any], threshold: float, seconds: float
+    tool: str,
+    settings: dict[str, Any],
+    threshold: float,
+    seconds: float,
+    update_order: str | None = None,
 ) -> dict[str, Any]:
     start = time.perf_counter()
-    config = _project_config(tool, settings)
+    config = _project_config(tool, settings, update_order)
     fns = make_train_fns(config)
     epoch_fn = jax.jit(fns.epoch, donate_argnums=0)
     evaluate = jax.jit(fns.evaluate)
@@ -577,9 +616,11 @@ def bench_train(tool: str, args: argparse.Namespace) -> Iterator[dict[str, Any]]
     """
     settings = train_settings(args)
     section: dict[str, Any] = {"settings": settings}
+    orders = settings["update_orders"]
     if not args.train_skip_throughput:
-        section = {**section, "project": bench_project_sac(tool, settings)}
-        yield section
+        for order in orders:
+            section = {**section, project_key(order): bench_project_sac(tool, settings, order)}
+            yield section
         section = {**section, "brax": bench_brax_sac(tool, settings)}
         yield section
     if args.train_success_threshold is not None:
@@ -589,9 +630,11 @@ def bench_train(tool: str, args: argparse.Namespace) -> Iterator[dict[str, Any]]
             "seconds": seconds,
             "metric": "held-out success (project: evaluate on fixed keys; brax: "
             "eval/episode_success on its eval episodes)",
-            "project": _project_to_threshold(tool, settings, threshold, seconds),
         }
-        yield {**section, "time_to_threshold": ttt}
+        for order in orders:
+            row = _project_to_threshold(tool, settings, threshold, seconds, order)
+            ttt = {**ttt, project_key(order): row}
+            yield {**section, "time_to_threshold": ttt}
         ttt = {**ttt, "brax": _brax_to_threshold(tool, settings, threshold, seconds)}
         section = {**section, "time_to_threshold": ttt}
         yield section
@@ -662,14 +705,14 @@ def train_table(train: dict[str, Any]) -> list[str]:
         f"lr {cfg['lr']:g}, discount {cfg['discount']:g}, epochs of {cfg['steps_per_epoch']} "
         f"env steps ({cfg['timed_epochs']} timed)",
     ]
-    if "project" in train:
+    if any(key.startswith("project") for key in train):
         lines += [
             "",
             "| trainer | epoch compile_s | steady epoch_s | env steps/s | gradient steps/s | "
             "first eval_s |",
             "|---|---:|---:|---:|---:|---:|",
         ]
-    for name, label in (("project", "project SAC"), ("brax", "brax SAC")):
+    for name, label in _trainer_rows(train):
         if name not in train:
             continue
         row = train[name]
@@ -688,7 +731,7 @@ def train_table(train: dict[str, Any]) -> list[str]:
             "| trainer | reached at s | env steps | stopped | last success |",
             "|---|---:|---:|---|---:|",
         ]
-        for name, label in (("project", "project SAC"), ("brax", "brax SAC")):
+        for name, label in _trainer_rows(ttt):
             if name not in ttt:
                 continue
             row = ttt[name]

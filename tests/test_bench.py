@@ -51,6 +51,7 @@ def test_small_run_writes_env_and_both_trainers(tmp_path, monkeypatch):
     # Same settings as tests/test_brax_peer.py's brax run: they share compiles (conftest cache).
     monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", jax.config.jax_compilation_cache_dir)
     argv = ["--num-envs", "2", "--steps", "3", "--classic-steps", "50", "--repeats", "1"]
+    argv += ["--train-update-order", "both"]
     assert bench.main([*argv, *TRAIN_ARGV, "--out", str(tmp_path)]) == 0
     result = json.loads((tmp_path / "bench_normal_wrench_jax.json").read_text())
     assert {"mjx", "classic"} <= set(result) and "brax" in result["versions"]
@@ -64,7 +65,8 @@ def test_small_run_writes_env_and_both_trainers(tmp_path, monkeypatch):
     assert result["complete"] is True
     train = result["train"]
     assert train["settings"]["num_envs"] == 4 and train["settings"]["hidden"] == [32, 32]
-    for name in ("project", "brax"):
+    assert train["settings"]["update_orders"] == ["sequential", "simultaneous"]
+    for name in ("project", "project_simultaneous", "brax"):
         part = train[name]
         for key in ("first_epoch_s", "epoch_s", "env_steps_per_s", "grad_steps_per_s"):
             assert part[key] > 0, (name, key)
@@ -74,6 +76,7 @@ def test_small_run_writes_env_and_both_trainers(tmp_path, monkeypatch):
     assert "time_to_threshold" not in train
     table = (tmp_path / "bench_normal_wrench_jax.md").read_text()
     assert "| project SAC |" in table and "| brax SAC |" in table
+    assert "| project SAC (simultaneous) |" in table
     assert "| MJX env (auto-reset) | 2 |" in table
 
 
@@ -100,13 +103,14 @@ def test_a_run_stopped_midway_keeps_what_it_measured(tmp_path, monkeypatch):
 def test_threshold_only_run_skips_throughput_and_stops_on_time(tmp_path, monkeypatch):
     monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", jax.config.jax_compilation_cache_dir)
     argv = ["--num-envs", "2", "--steps", "3", "--classic-steps", "50", "--repeats", "1"]
-    argv += [*TRAIN_ARGV, "--train-skip-throughput"]
+    argv += [*TRAIN_ARGV, "--train-skip-throughput", "--train-update-order", "simultaneous"]
     argv += ["--train-success-threshold", "1", "--train-seconds", "0.5"]
     assert bench.main([*argv, "--out", str(tmp_path)]) == 0
     train = json.loads((tmp_path / "bench_normal_wrench_jax.json").read_text())["train"]
-    assert "project" not in train and "brax" not in train
+    assert not any(key.startswith("project") for key in train) and "brax" not in train
     ttt = train["time_to_threshold"]
-    for name in ("project", "brax"):
+    assert "project" not in ttt
+    for name in ("project_simultaneous", "brax"):
         # A tiny run never reaches 100% held-out success: each stops at its first evaluation
         # past the half-second budget, with the success it measured there.
         assert ttt[name]["stopped"] == "time" and ttt[name]["threshold_s"] is None
@@ -114,6 +118,7 @@ def test_threshold_only_run_skips_throughput_and_stops_on_time(tmp_path, monkeyp
         assert 0 <= ttt[name]["final_eval_success"] <= 1
     table = (tmp_path / "bench_normal_wrench_jax.md").read_text()
     assert "steady epoch_s" not in table and "Time to held-out success >= 1" in table
+    assert "| project SAC (simultaneous) |" in table
 
 
 @pytest.mark.parametrize(
@@ -125,6 +130,7 @@ def test_threshold_only_run_skips_throughput_and_stops_on_time(tmp_path, monkeyp
         (["--train", "--train-hidden", "32,x"], "--train-hidden"),
         (["--train", "--train-success-threshold", "2", "--train-seconds", "5"], "--train-suc"),
         (["--train", "--train-batch", "16", "--train-learning-starts", "8"], "--train-lea"),
+        (["--train", "--train-update-order", "parallel"], "--train-update-order"),
     ],
 )
 def test_bad_train_input_exits_2_naming_the_flag(argv, flag, capsys):

@@ -415,3 +415,86 @@ def test_target_entropy_holds_then_moves_linearly_then_holds():
     assert [float(target_entropy_at(jump, n)) for n in (499, 500)] == [-4.0, -8.0]
     with pytest.raises(ValueError, match="target_entropy_anneal_steps=-1"):
         make_train_config(target_entropy_anneal_steps=-1)
+
+
+def _one_gradient_step(nets, params, update_order):
+    """One `sac_gradient_step` from the same state, batch and key, in the given order."""
+    from mjx_toolgym.sac.trainer import (
+        Optimizers,
+        TrainState,
+        make_train_config,
+        sac_gradient_step,
+    )
+
+    config = make_train_config(update_order=update_order)
+    actor_params, critic_params = params
+    tx = optax.adam(1e-2)
+    optimizers = Optimizers(actor=tx, critic=tx, alpha=tx)
+    log_alpha = jnp.log(jnp.float32(0.1))
+    state = TrainState(
+        actor_params=actor_params,
+        critic_params=critic_params,
+        target_critic_params=critic_params,
+        log_alpha=log_alpha,
+        actor_opt=tx.init(actor_params),
+        critic_opt=tx.init(critic_params),
+        alpha_opt=tx.init(log_alpha),
+        normalizer=init_normalizer(OBS_SIZE),
+        replay=None,
+        env_state=None,
+        episode_return=jnp.zeros(()),
+        key=jax.random.PRNGKey(0),
+        env_steps=jnp.zeros((), jnp.int32),
+        grad_steps=jnp.zeros((), jnp.int32),
+    )
+    keys = jax.random.split(jax.random.PRNGKey(3), 3)
+    batch = Transition(
+        obs=jax.random.normal(keys[0], (64, OBS_SIZE)),
+        action=jax.random.uniform(keys[1], (64, ACTION_SIZE), minval=-1, maxval=1),
+        reward=jax.random.normal(keys[2], (64,)),
+        next_obs=jax.random.normal(keys[0], (64, OBS_SIZE)) + 0.1,
+        terminated=jnp.zeros(64),
+        truncated=jnp.zeros(64),
+    )
+    step = jax.jit(lambda s, b, k: sac_gradient_step(config, nets, optimizers, s, b, k))
+    new_state, _ = step(state, batch, jax.random.PRNGKey(7))
+    return state, new_state, batch, optimizers
+
+
+def test_update_order_sets_only_which_critic_the_actor_climbs(nets, params):
+    start, sequential, batch, optimizers = _one_gradient_step(nets, params, "sequential")
+    _, simultaneous, _, _ = _one_gradient_step(nets, params, "simultaneous")
+    leaves = jax.tree_util.tree_leaves
+    # The critics and the temperature update the same way in both orders...
+    for a, b in zip(
+        leaves(sequential.critic_params), leaves(simultaneous.critic_params), strict=True
+    ):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(sequential.log_alpha, simultaneous.log_alpha)
+    # ...the actors differ, and the simultaneous one is Adam's step on the loss at the
+    # starting critic, the sequential one on the loss at the updated critic.
+    assert any(
+        not np.array_equal(a, b)
+        for a, b in zip(
+            leaves(sequential.actor_params), leaves(simultaneous.actor_params), strict=True
+        )
+    )
+    actor_key = jax.random.split(jax.random.PRNGKey(7))[1]
+    for state, critic in (
+        (simultaneous, start.critic_params),
+        (sequential, sequential.critic_params),
+    ):
+        grads = jax.grad(
+            lambda p, c=critic: actor_loss(p, c, start.log_alpha, batch.obs, actor_key, nets)[0]
+        )(start.actor_params)
+        updates, _ = optimizers.actor.update(grads, start.actor_opt)
+        expected = optax.apply_updates(start.actor_params, updates)
+        for a, b in zip(leaves(state.actor_params), leaves(expected), strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+
+
+def test_update_order_rejects_unknown_values():
+    from mjx_toolgym.sac.trainer import make_train_config
+
+    with pytest.raises(ValueError, match="update_order='parallel'.*sequential, simultaneous"):
+        make_train_config(update_order="parallel")

@@ -23,6 +23,9 @@ from mjx_toolgym.env import make_env
 from mjx_toolgym.sac import losses, networks, replay
 from mjx_toolgym.tasks import CONTACT_SOLIMP, TOOLS, task_overrides
 
+UPDATE_ORDERS = ("sequential", "simultaneous")
+"""Values of `TrainConfig.update_order`."""
+
 EVAL_SEED_BASE = 2**30
 """Held-out evaluation episodes use keys PRNGKey(EVAL_SEED_BASE + i): a root disjoint from
 every training seed (training keys descend from PRNGKey(seed) with seed < EVAL_SEED_BASE)."""
@@ -56,6 +59,10 @@ class TrainConfig:
       target_entropy_anneal_from: env steps (per seed) at which the target starts to move.
       target_entropy_anneal_steps: env steps (per seed) it takes to move linearly from
         `target_entropy_per_dim` to `target_entropy_final_per_dim` (0: a jump).
+      update_order: "sequential" (default): the actor's loss of a gradient step uses the
+        critic this step has just updated. "simultaneous": every loss of a step reads the
+        parameters the step started from, as brax's SAC does; XLA may then run the actor's
+        and the critic's work side by side (`UPDATE_ORDERS`).
       hidden: sizes of the hidden layers of actor and critics (paper: 256, 256).
       normalize_obs: normalise observations with running statistics.
       steps_per_epoch: vectorised env steps per jitted epoch (between logs).
@@ -96,6 +103,7 @@ class TrainConfig:
     target_entropy_final_per_dim: float = -1.0
     target_entropy_anneal_from: int = 0
     target_entropy_anneal_steps: int = 0
+    update_order: str = "sequential"
     hidden: tuple[int, ...] = (256, 256)
     normalize_obs: bool = True
     steps_per_epoch: int = 50
@@ -222,6 +230,8 @@ def make_train_config(**overrides: Any) -> TrainConfig:
         _fail("noise_scale", config.noise_scale, "must be in [0, 10]")
     if config.contact not in CONTACT_SOLIMP:
         _fail("contact", config.contact, f"choose one of {', '.join(CONTACT_SOLIMP)}")
+    if config.update_order not in UPDATE_ORDERS:
+        _fail("update_order", config.update_order, f"choose one of {', '.join(UPDATE_ORDERS)}")
     return config
 
 
@@ -282,6 +292,85 @@ def eval_keys(count: int) -> jax.Array:
     return jax.vmap(jax.random.PRNGKey)(EVAL_SEED_BASE + jnp.arange(count))
 
 
+@flax.struct.dataclass
+class Optimizers:
+    """The optax transformations of the actor, the critics and the log-temperature."""
+
+    actor: optax.GradientTransformation = flax.struct.field(pytree_node=False)
+    critic: optax.GradientTransformation = flax.struct.field(pytree_node=False)
+    alpha: optax.GradientTransformation = flax.struct.field(pytree_node=False)
+
+
+def sac_gradient_step(
+    config: TrainConfig,
+    nets: networks.SACNetworks,
+    optimizers: Optimizers,
+    state: TrainState,
+    batch: replay.Transition,
+    key: jax.Array,
+) -> tuple[TrainState, dict[str, jax.Array]]:
+    """One SAC update of the critics, the actor and the temperature on one batch.
+
+    Args:
+      config: the run's settings (`discount`, `tau`, `update_order`, the entropy target).
+      nets: the modules.
+      optimizers: their optax transformations.
+      state: the train state before the step (its env and replay fields are not read).
+      batch: transitions with normalised observations, leading axis `B`.
+      key: PRNG key of the step's sampled actions.
+
+    Returns:
+      The state after the step and the step's losses, mean Q and entropy estimate.
+    """
+    critic_key, actor_key = jax.random.split(key)
+    (critic_loss, critic_aux), critic_grads = jax.value_and_grad(losses.critic_loss, has_aux=True)(
+        state.critic_params,
+        state.target_critic_params,
+        state.actor_params,
+        state.log_alpha,
+        batch,
+        critic_key,
+        nets,
+        config.discount,
+    )
+    updates, critic_opt = optimizers.critic.update(critic_grads, state.critic_opt)
+    critic_params = optax.apply_updates(state.critic_params, updates)
+    # Sequential: the actor climbs the critic it has just improved (the SAC paper's order).
+    # Simultaneous: it climbs the step's starting critic, so its loss need not wait for the
+    # critic's optimiser step.
+    actor_critic = critic_params if config.update_order == "sequential" else state.critic_params
+    (actor_loss, actor_aux), actor_grads = jax.value_and_grad(losses.actor_loss, has_aux=True)(
+        state.actor_params, actor_critic, state.log_alpha, batch.obs, actor_key, nets
+    )
+    updates, actor_opt = optimizers.actor.update(actor_grads, state.actor_opt)
+    actor_params = optax.apply_updates(state.actor_params, updates)
+    alpha_loss, alpha_grad = jax.value_and_grad(losses.alpha_loss)(
+        state.log_alpha, actor_aux["log_prob"], target_entropy_at(config, state.env_steps)
+    )
+    updates, alpha_opt = optimizers.alpha.update(alpha_grad, state.alpha_opt)
+    log_alpha = optax.apply_updates(state.log_alpha, updates)
+    state = state.replace(
+        actor_params=actor_params,
+        critic_params=critic_params,
+        target_critic_params=losses.polyak_update(
+            state.target_critic_params, critic_params, config.tau
+        ),
+        log_alpha=log_alpha,
+        actor_opt=actor_opt,
+        critic_opt=critic_opt,
+        alpha_opt=alpha_opt,
+        grad_steps=state.grad_steps + 1,
+    )
+    metrics = {
+        "critic_loss": critic_loss,
+        "actor_loss": actor_loss,
+        "alpha_loss": alpha_loss,
+        "q": critic_aux["q"],
+        "entropy": actor_aux["entropy"],
+    }
+    return state, metrics
+
+
 def make_train_fns(config: TrainConfig, mesh: Any = None) -> TrainFns:
     """Builds the env, networks and optimisers of `config` and the functions that use them.
 
@@ -331,60 +420,16 @@ def make_train_fns(config: TrainConfig, mesh: Any = None) -> TrainFns:
             grad_steps=jnp.zeros((), jnp.int32),
         )
 
-    def normalized_batch(normalizer, batch: replay.Transition) -> replay.Transition:
-        return batch.replace(
-            obs=normalize(normalizer, batch.obs), next_obs=normalize(normalizer, batch.next_obs)
-        )
+    optimizers = Optimizers(actor=actor_tx, critic=critic_tx, alpha=alpha_tx)
 
     def gradient_step(state: TrainState, key_and_rows: tuple[jax.Array, jax.Array]):
         key, rows = key_and_rows
-        critic_key, actor_key = jax.random.split(key)
         sampled = constrain(replay.unpack(rows, state.replay.obs_size, state.replay.action_size))
-        batch = normalized_batch(state.normalizer, sampled)
-        (critic_loss, critic_aux), critic_grads = jax.value_and_grad(
-            losses.critic_loss, has_aux=True
-        )(
-            state.critic_params,
-            state.target_critic_params,
-            state.actor_params,
-            state.log_alpha,
-            batch,
-            critic_key,
-            nets,
-            config.discount,
+        batch = sampled.replace(
+            obs=normalize(state.normalizer, sampled.obs),
+            next_obs=normalize(state.normalizer, sampled.next_obs),
         )
-        updates, critic_opt = critic_tx.update(critic_grads, state.critic_opt)
-        critic_params = optax.apply_updates(state.critic_params, updates)
-        (actor_loss, actor_aux), actor_grads = jax.value_and_grad(losses.actor_loss, has_aux=True)(
-            state.actor_params, critic_params, state.log_alpha, batch.obs, actor_key, nets
-        )
-        updates, actor_opt = actor_tx.update(actor_grads, state.actor_opt)
-        actor_params = optax.apply_updates(state.actor_params, updates)
-        alpha_loss, alpha_grad = jax.value_and_grad(losses.alpha_loss)(
-            state.log_alpha, actor_aux["log_prob"], target_entropy_at(config, state.env_steps)
-        )
-        updates, alpha_opt = alpha_tx.update(alpha_grad, state.alpha_opt)
-        log_alpha = optax.apply_updates(state.log_alpha, updates)
-        state = state.replace(
-            actor_params=actor_params,
-            critic_params=critic_params,
-            target_critic_params=losses.polyak_update(
-                state.target_critic_params, critic_params, config.tau
-            ),
-            log_alpha=log_alpha,
-            actor_opt=actor_opt,
-            critic_opt=critic_opt,
-            alpha_opt=alpha_opt,
-            grad_steps=state.grad_steps + 1,
-        )
-        metrics = {
-            "critic_loss": critic_loss,
-            "actor_loss": actor_loss,
-            "alpha_loss": alpha_loss,
-            "q": critic_aux["q"],
-            "entropy": actor_aux["entropy"],
-        }
-        return state, metrics
+        return sac_gradient_step(config, nets, optimizers, state, batch, key)
 
     def learn(state: TrainState, key: jax.Array):
         def run(state):
