@@ -14,6 +14,8 @@
   contact); img/grid_success_curves_stiff.png the stiff-contact grid
 - img/grid_moving_grasp_curves.png: the same for the moving-grasp grid (H200,
   results/gpu/grid_moving_grasp/)
+- img/grid_moving_grasp_curves_soft.png: its anchor arm on the soft contact (H100,
+  results/gpu/grid_soft_session7/)
 """
 
 from __future__ import annotations
@@ -63,6 +65,7 @@ def learning_curve(metrics: Path, out: Path, title: str, x_wall: bool, eval_labe
 GRID = RESULTS / "gpu" / "grid_soft"
 GRID_STIFF = RESULTS / "gpu" / "grid"
 GRID_MOVING_GRASP = RESULTS / "gpu" / "grid_moving_grasp"
+GRID_MOVING_GRASP_SOFT = RESULTS / "gpu" / "grid_soft_session7"
 ARMS = (("anchor", "with anchor", "C0"), ("noanchor", "w/o anchor", "C3"))
 
 
@@ -202,6 +205,12 @@ def main() -> None:
         "_grasp",
         "moving grasp, 3 seeds per arm, 2048 envs each, one H200, 2026-12-14 "
         "(ratchet and screwdriver stopped at 2.05M steps)",
+    )
+    grid_success(
+        IMG / "grid_moving_grasp_curves_soft.png",
+        GRID_MOVING_GRASP_SOFT,
+        "_grasp",
+        "moving grasp, soft contact, anchor arm (3 seeds, 2048 envs each), one H100, 2026-12-14",
     )
     learning_curve(
         RESULTS / "gpu" / "normal_wrench_anchor_h100" / "metrics.jsonl",
