@@ -19,7 +19,8 @@ per env step, network sizes, learning rate, discount):
 - project: `make_train_fns` epochs (`--train-steps` vectorised env steps each, jitted with
   the buffer donated, as the CLI runs them), each timed until ready; the first call holds
   the compile, `--train-epochs` later calls are the steady state (median). Compile is
-  `first epoch - steady epoch`.
+  `first epoch - steady epoch`. `--train-update-order both` times it in each
+  `TrainConfig.update_order` (result keys `project` and `project_simultaneous`).
 - brax: `_brax_peer.run_brax_sac`, its epochs made the same length (`--train-steps` actor
   steps), `--train-epochs + 1` of them, each followed by a brax evaluation. Its rates come
   from brax's own `training/walltime` (prefill and epochs only, blocked until ready) between
