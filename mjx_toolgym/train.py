@@ -183,6 +183,18 @@ def config_record(config: TrainConfig) -> dict[str, Any]:
     }
 
 
+def read_saved_config(saved_file: Path, fix: str) -> dict[str, Any]:
+    """The `config` record of a saved run's config file.
+
+    Raises:
+      UsageError: the file is not JSON or has no `config`; the message ends with `fix`.
+    """
+    try:
+        return json.loads(saved_file.read_text())["config"]
+    except (json.JSONDecodeError, KeyError) as err:
+        raise UsageError(f"{saved_file} is corrupt ({err}); {fix}") from err
+
+
 def check_run_dir(run_dir: Path, config: TrainConfig, resume: bool) -> None:
     """Refuses a run dir holding another run (without --resume) or a different config."""
     saved_file = run_dir / CONFIG_FILE_NAME
@@ -197,10 +209,7 @@ def check_run_dir(run_dir: Path, config: TrainConfig, resume: bool) -> None:
                 f"--run-dir={str(run_dir)!r} exists and is not empty; choose a new --run-dir"
             )
         return
-    try:
-        saved = json.loads(saved_file.read_text())["config"]
-    except (json.JSONDecodeError, KeyError) as err:
-        raise UsageError(f"{saved_file} is corrupt ({err}); choose a new --run-dir") from err
+    saved = read_saved_config(saved_file, "choose a new --run-dir")
     if not resume:
         raise UsageError(
             f"--run-dir={str(run_dir)!r} already holds a run (tool={saved.get('tool')!r}, "

@@ -138,3 +138,16 @@ def test_a_unit_trained_on_another_contact_is_not_skipped_or_extended(reproduce,
     assert reproduce.main(argv) == 2
     assert "different contacts (soft, stiff)" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_a_unit_with_a_corrupt_config_record_exits_2_and_is_left_alone(reproduce, tmp_path, capsys):
+    unit = tmp_path / "runs" / "normal_wrench_anchor"
+    unit.mkdir(parents=True)
+    (unit / "config.json").write_text('{"seeds": [0]}')  # valid JSON, no "config"
+    argv = ["--quick", "--tools", "normal_wrench", "--anchor", "with", "--seeds", "0"]
+    argv += ["--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]
+    assert reproduce.main(argv) == 2
+    err = capsys.readouterr().err
+    assert "config.json is corrupt" in err and "move the unit away" in err
+    assert err.count("\n") == 1
+    assert sorted(p.name for p in unit.iterdir()) == ["config.json"]

@@ -218,3 +218,14 @@ def test_kill_and_resume_finishes(tmp_path):
     assert saved["config"]["tool"] == "normal_wrench"
     policy = load_policy(run_dir / "policy.npz", tool="normal_wrench", observation_size=15)
     assert policy(np.zeros(15)).shape == (4,)
+
+
+def test_a_corrupt_saved_config_exits_2_and_is_left_alone(tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text("{not json")
+    assert main(["--resume", "--run-dir", str(run)]) == 2
+    err = capsys.readouterr().err
+    assert "config.json is corrupt" in err and "choose a new --run-dir" in err
+    assert err.count("\n") == 1
+    assert (run / "config.json").read_text() == "{not json"

@@ -35,7 +35,12 @@ from mjx_toolgym.export import export_policy, load_policy
 from mjx_toolgym.sac import checkpoint, trainer
 from mjx_toolgym.sac.logger import MetricsLogger
 from mjx_toolgym.tasks import CONTACT_BEFORE_OPTION, TOOLS
-from mjx_toolgym.train import config_record, first_changed_setting, load_config_file
+from mjx_toolgym.train import (
+    config_record,
+    first_changed_setting,
+    load_config_file,
+    read_saved_config,
+)
 
 QUICK = dict(
     num_envs=16,
@@ -105,10 +110,7 @@ def check_unit_config(unit_dir: Path, config: trainer.TrainConfig) -> None:
     saved_file = unit_dir / "config.json"
     if not saved_file.is_file():
         return
-    try:
-        saved = json.loads(saved_file.read_text())["config"]
-    except (json.JSONDecodeError, KeyError) as err:
-        raise UsageError(f"{saved_file} is corrupt ({err}); move the unit away") from err
+    saved = read_saved_config(saved_file, "move the unit away")
     changed = first_changed_setting(saved, config)
     if changed is not None:
         key, value, before = changed
