@@ -20,7 +20,11 @@ per env step, network sizes, learning rate, discount):
   the buffer donated, as the CLI runs them), each timed until ready; the first call holds
   the compile, `--train-epochs` later calls are the steady state (median). Compile is
   `first epoch - steady epoch`. `--train-update-order both` times it in each
-  `TrainConfig.update_order` (result keys `project` and `project_simultaneous`).
+  `TrainConfig.update_order` (result keys `project` and `project_simultaneous`), and each
+  `--train-variant learn_gate=select,critic_layout=separate` (repeatable; the fields of
+  `VARIANT_FIELDS`) times one more build of it beside the default (result key
+  `project_select_separate`), so that a structural change is measured against brax in one
+  run.
 - brax: `_brax_peer.run_brax_sac`, its epochs made the same length (`--train-steps` actor
   steps), `--train-epochs + 1` of them, each followed by a brax evaluation. Its rates come
   from brax's own `training/walltime` (prefill and epochs only, blocked until ready) between
@@ -226,6 +230,15 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         help="the project's update order (TrainConfig.update_order); both: time each",
     )
     train.add_argument(
+        "--train-variant",
+        type=_variant,
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE[,FIELD=VALUE]",
+        help="also time the project's SAC with these TrainConfig fields changed (repeatable; "
+        f"fields: {', '.join(VARIANT_FIELDS)})",
+    )
+    train.add_argument(
         "--train-skip-throughput",
         action="store_true",
         help="time-to-threshold only: skip the matched throughput epochs of both trainers",
@@ -412,8 +425,34 @@ def bench_classic(tool: str, steps: int, procs: int, substeps: int) -> dict[str,
     return {"procs": procs, "steps": procs * steps, **_rates(procs * steps, end - start, substeps)}
 
 
+VARIANT_FIELDS = ("update_order", "learn_gate", "critic_layout")
+"""`TrainConfig` fields that `--train-variant` may change: how the step is built, not what
+it learns."""
+
+
+def _variant(text: str) -> dict[str, str]:
+    """Parses `--train-variant`'s FIELD=VALUE[,FIELD=VALUE] into overrides, checked."""
+    overrides: dict[str, str] = {}
+    for item in text.split(","):
+        field, sep, value = item.partition("=")
+        if not sep or field not in VARIANT_FIELDS:
+            raise argparse.ArgumentTypeError(
+                f"{item!r}: give FIELD=VALUE with FIELD one of {', '.join(VARIANT_FIELDS)}, "
+                "e.g. learn_gate=select"
+            )
+        overrides[field] = value
+    try:
+        make_train_config(**overrides)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+    return overrides
+
+
 def train_settings(args: argparse.Namespace) -> dict[str, Any]:
     """The matched settings both trainers get, from the `--train-*` options."""
+    orders = list(
+        UPDATE_ORDERS if args.train_update_order == "both" else (args.train_update_order,)
+    )
     return {
         "num_envs": args.train_envs,
         "batch_size": args.train_batch,
@@ -427,15 +466,33 @@ def train_settings(args: argparse.Namespace) -> dict[str, Any]:
         "eval_envs": args.train_eval_envs,
         "episode_length": TrainConfig().episode_length,
         "buffer_capacity": max(TrainConfig().buffer_capacity, args.train_learning_starts),
-        "update_orders": list(
-            UPDATE_ORDERS if args.train_update_order == "both" else (args.train_update_order,)
-        ),
+        "update_orders": orders,
+        "variants": _variants(orders, args.train_variant),
     }
 
 
-def project_key(update_order: str) -> str:
-    """The result key of the project's SAC in one update order ("project" for the default)."""
-    return "project" if update_order == TrainConfig().update_order else f"project_{update_order}"
+def _variants(orders: list[str], extra: list[dict[str, str]]) -> list[dict[str, str]]:
+    """Every build of the project's SAC to time: overrides of the default, no repeats.
+
+    A field set to its default value is dropped, so a variant that restates the default is
+    the default build (one key, timed once)."""
+    defaults = TrainConfig()
+    variants: list[dict[str, str]] = []
+    for overrides in [{"update_order": order} for order in orders] + list(extra):
+        changed = {f: v for f, v in overrides.items() if getattr(defaults, f) != v}
+        if changed not in variants:
+            variants.append(changed)
+    return variants
+
+
+def project_key(overrides: dict[str, str] | str) -> str:
+    """The result key of one build of the project's SAC: "project" for the defaults, else
+    "project_" and the changed values (an update order alone may be given as a string)."""
+    if isinstance(overrides, str):
+        overrides = {"update_order": overrides}
+    defaults = TrainConfig()
+    changed = [v for f, v in overrides.items() if getattr(defaults, f) != v]
+    return "_".join(["project", *changed])
 
 
 def _trainer_rows(section: dict[str, Any]) -> list[tuple[str, str]]:
@@ -449,10 +506,10 @@ def _trainer_rows(section: dict[str, Any]) -> list[tuple[str, str]]:
 
 
 def _project_config(
-    tool: str, settings: dict[str, Any], update_order: str | None = None
+    tool: str, settings: dict[str, Any], overrides: dict[str, str] | None = None
 ) -> TrainConfig:
     return make_train_config(
-        update_order=update_order or TrainConfig().update_order,
+        **(overrides or {}),
         tool=tool,
         num_envs=settings["num_envs"],
         batch_size=settings["batch_size"],
@@ -477,14 +534,14 @@ def _timed(fn: Callable, *args: Any) -> tuple[Any, float]:
 
 
 def bench_project_sac(
-    tool: str, settings: dict[str, Any], update_order: str | None = None
+    tool: str, settings: dict[str, Any], overrides: dict[str, str] | None = None
 ) -> dict[str, Any]:
     """Times the project's SAC epochs: compile (first minus steady call) and steady rates.
 
     After the first epoch, untimed epochs run until the buffer holds `learning_starts`
     transitions, so every timed epoch does all its gradient steps.
     """
-    config = _project_config(tool, settings, update_order)
+    config = _project_config(tool, settings, overrides)
     fns = make_train_fns(config)
     epoch_fn = jax.jit(fns.epoch, donate_argnums=0)
     state, init_s = _timed(jax.jit(fns.init), jax.random.PRNGKey(config.seed))
@@ -552,10 +609,10 @@ def _project_to_threshold(
     settings: dict[str, Any],
     threshold: float,
     seconds: float,
-    update_order: str | None = None,
+    overrides: dict[str, str] | None = None,
 ) -> dict[str, Any]:
     start = time.perf_counter()
-    config = _project_config(tool, settings, update_order)
+    config = _project_config(tool, settings, overrides)
     fns = make_train_fns(config)
     epoch_fn = jax.jit(fns.epoch, donate_argnums=0)
     evaluate = jax.jit(fns.evaluate)
@@ -617,10 +674,11 @@ def bench_train(tool: str, args: argparse.Namespace) -> Iterator[dict[str, Any]]
     """
     settings = train_settings(args)
     section: dict[str, Any] = {"settings": settings}
-    orders = settings["update_orders"]
+    variants = settings["variants"]
     if not args.train_skip_throughput:
-        for order in orders:
-            section = {**section, project_key(order): bench_project_sac(tool, settings, order)}
+        for overrides in variants:
+            key = project_key(overrides)
+            section = {**section, key: bench_project_sac(tool, settings, overrides)}
             yield section
         section = {**section, "brax": bench_brax_sac(tool, settings)}
         yield section
@@ -632,9 +690,9 @@ def bench_train(tool: str, args: argparse.Namespace) -> Iterator[dict[str, Any]]
             "metric": "held-out success (project: evaluate on fixed keys; brax: "
             "eval/episode_success on its eval episodes)",
         }
-        for order in orders:
-            row = _project_to_threshold(tool, settings, threshold, seconds, order)
-            ttt = {**ttt, project_key(order): row}
+        for overrides in variants:
+            row = _project_to_threshold(tool, settings, threshold, seconds, overrides)
+            ttt = {**ttt, project_key(overrides): row}
             yield {**section, "time_to_threshold": ttt}
         ttt = {**ttt, "brax": _brax_to_threshold(tool, settings, threshold, seconds)}
         section = {**section, "time_to_threshold": ttt}

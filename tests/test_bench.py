@@ -51,7 +51,9 @@ def test_small_run_writes_env_and_both_trainers(tmp_path, monkeypatch):
     # Same settings as tests/test_brax_peer.py's brax run: they share compiles (conftest cache).
     monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", jax.config.jax_compilation_cache_dir)
     argv = ["--num-envs", "2", "--steps", "3", "--classic-steps", "50", "--repeats", "1"]
-    argv += ["--train-update-order", "both"]
+    # One build beside the default with every structural knob changed: each build is a compile.
+    variant = "update_order=simultaneous,learn_gate=select,critic_layout=separate"
+    argv += ["--train-variant", variant]
     assert bench.main([*argv, *TRAIN_ARGV, "--out", str(tmp_path)]) == 0
     result = json.loads((tmp_path / "bench_normal_wrench_jax.json").read_text())
     assert {"mjx", "classic"} <= set(result) and "brax" in result["versions"]
@@ -65,8 +67,8 @@ def test_small_run_writes_env_and_both_trainers(tmp_path, monkeypatch):
     assert result["complete"] is True
     train = result["train"]
     assert train["settings"]["num_envs"] == 4 and train["settings"]["hidden"] == [32, 32]
-    assert train["settings"]["update_orders"] == ["sequential", "simultaneous"]
-    for name in ("project", "project_simultaneous", "brax"):
+    variant = "project_simultaneous_select_separate"
+    for name in ("project", variant, "brax"):
         part = train[name]
         for key in ("first_epoch_s", "epoch_s", "env_steps_per_s", "grad_steps_per_s"):
             assert part[key] > 0, (name, key)
@@ -76,7 +78,7 @@ def test_small_run_writes_env_and_both_trainers(tmp_path, monkeypatch):
     assert "time_to_threshold" not in train
     table = (tmp_path / "bench_normal_wrench_jax.md").read_text()
     assert "| project SAC |" in table and "| brax SAC |" in table
-    assert "| project SAC (simultaneous) |" in table
+    assert "| project SAC (simultaneous_select_separate) |" in table
     assert "| MJX env (auto-reset) | 2 |" in table
 
 
@@ -97,6 +99,42 @@ def test_a_run_stopped_midway_keeps_what_it_measured(tmp_path, monkeypatch):
     table = (tmp_path / "bench_normal_wrench_jax.md").read_text()
     assert "partial" in table and "| MJX env (auto-reset) | 2 |" in table
     assert not list(tmp_path.glob("*.partial"))
+
+
+def test_variants_are_the_default_then_each_named_build_once():
+    def settings(*argv):
+        return bench.train_settings(bench.parse_args(["--train", *argv]))
+
+    assert settings()["variants"] == [{}]
+    both = settings("--train-update-order", "both", "--train-variant", "learn_gate=select")
+    assert both["variants"] == [{}, {"update_order": "simultaneous"}, {"learn_gate": "select"}]
+    assert [bench.project_key(v) for v in both["variants"]] == [
+        "project",
+        "project_simultaneous",
+        "project_select",
+    ]
+    # A variant that restates the default is the default build, timed once.
+    same = settings("--train-variant", "learn_gate=cond,critic_layout=separate")
+    assert same["variants"] == [{}, {"critic_layout": "separate"}]
+    assert settings("--train-variant", "learn_gate=cond")["variants"] == [{}]
+    only = settings("--train-update-order", "simultaneous")
+    assert only["variants"] == [{"update_order": "simultaneous"}]
+
+
+@pytest.mark.parametrize(
+    "variant, message",
+    [
+        ("learn_gate=if", "learn_gate='if'"),
+        ("seed=3", "FIELD one of update_order, learn_gate, critic_layout"),
+        ("learn_gate", "FIELD=VALUE"),
+    ],
+)
+def test_a_bad_variant_exits_2_naming_it(variant, capsys, message):
+    with pytest.raises(SystemExit) as exit_info:
+        bench.main(["--train", "--train-variant", variant])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "--train-variant" in err and message in err
 
 
 @pytest.mark.slow

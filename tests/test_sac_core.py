@@ -498,3 +498,29 @@ def test_update_order_rejects_unknown_values():
 
     with pytest.raises(ValueError, match="update_order='parallel'.*sequential, simultaneous"):
         make_train_config(update_order="parallel")
+
+
+def test_separate_critic_layout_is_the_same_function(nets, params):
+    """Two MLPs of their own compute what the stacked ensemble's slices compute."""
+    separate = make_networks(OBS_SIZE, ACTION_SIZE, hidden=(32, 32), critic_layout="separate")
+    _, stacked_params = params
+    (ensemble,) = stacked_params["params"].values()
+    separate_params = {
+        "params": {
+            f"q{i}": jax.tree_util.tree_map(lambda leaf, i=i: leaf[i], ensemble) for i in range(2)
+        }
+    }
+    key_obs, key_action = jax.random.split(jax.random.PRNGKey(11))
+    obs = jax.random.normal(key_obs, (8, OBS_SIZE))
+    action = jax.random.uniform(key_action, (8, ACTION_SIZE), minval=-1, maxval=1)
+    q_stacked = nets.critic.apply(stacked_params, obs, action)
+    q_separate = separate.critic.apply(separate_params, obs, action)
+    assert q_separate.shape == (8, 2)
+    assert not np.allclose(q_separate[:, 0], q_separate[:, 1])  # two different networks
+    np.testing.assert_allclose(q_separate, q_stacked, rtol=1e-5, atol=1e-6)
+    # Its own initialisation has the same shapes, split into q0 and q1.
+    _, fresh = init_params(separate, jax.random.PRNGKey(0), OBS_SIZE, ACTION_SIZE)
+    assert sorted(fresh["params"]) == ["q0", "q1"]
+    assert jax.tree_util.tree_map(jnp.shape, fresh["params"]["q0"]) == jax.tree_util.tree_map(
+        jnp.shape, separate_params["params"]["q0"]
+    )

@@ -89,6 +89,38 @@ def test_epoch_compiles_once(tiny):
     assert all(bool(jnp.isfinite(v)) for v in metrics.values())
 
 
+def test_learn_gate_select_trains_as_cond_does(tiny):
+    """The select gate runs the warm-up's gradient steps and drops them: the same training."""
+    _, cond_fns = tiny
+    select_fns = trainer.make_train_fns(trainer.make_train_config(**TINY, learn_gate="select"))
+    finals = []
+    for fns in (cond_fns, select_fns):
+        epoch = jax.jit(fns.epoch)
+        state = jax.jit(fns.init)(jax.random.PRNGKey(5))
+        start_actor = state.actor_params
+        for _ in range(2):  # the buffer reaches learning_starts=20 at the fifth env step
+            state, metrics = epoch(state)
+        finals.append((state, metrics, start_actor))
+    (cond, cond_metrics, start), (select, select_metrics, _) = finals
+    # 10 env steps, of which the first 4 found fewer than 20 transitions in the buffer.
+    assert int(cond.grad_steps) == int(select.grad_steps) == 6
+    leaves = jax.tree_util.tree_leaves
+    assert not np.allclose(leaves(cond.actor_params)[0], leaves(start)[0])
+    for name in ("actor_params", "critic_params", "target_critic_params", "log_alpha"):
+        for a, b in zip(leaves(getattr(cond, name)), leaves(getattr(select, name)), strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6, err_msg=name)
+    np.testing.assert_allclose(
+        cond_metrics["critic_loss"], select_metrics["critic_loss"], rtol=1e-4
+    )
+
+
+def test_learn_gate_and_critic_layout_reject_unknown_values():
+    with pytest.raises(ValueError, match="learn_gate='if'.*cond, select"):
+        trainer.make_train_config(learn_gate="if")
+    with pytest.raises(ValueError, match="critic_layout='fused'.*stacked, separate"):
+        trainer.make_train_config(critic_layout="fused")
+
+
 def test_train_is_pure_and_vmaps_over_seeds(tiny):
     config, _ = tiny
     short = trainer.make_train_config(**{**TINY, "total_steps": 40})

@@ -59,20 +59,37 @@ class Actor(nn.Module):
         return mean, log_std
 
 
+CRITIC_LAYOUTS = ("stacked", "separate")
+"""Values of `Critic.layout`."""
+
+
 class Critic(nn.Module):
-    """`n_critics` independent Q networks, stored as one param tree with a leading axis.
+    """`n_critics` independent Q networks.
 
     Attributes:
       hidden: widths of each Q network's hidden layers.
       n_critics: how many Q networks (2 for clipped double-Q).
+      layout: "stacked": one param tree with a leading axis of `n_critics`, applied with
+        `nn.vmap` (batched matmuls); "separate": `n_critics` MLPs of their own (`q0`, `q1`,
+        ...) whose outputs are concatenated, as brax builds them. The same functions either
+        way; the layout only changes the kernels XLA gets (docs/BENCHMARKS.md measures it).
     """
 
     hidden: Sequence[int] = (256, 256)
     n_critics: int = 2
+    layout: str = "stacked"
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
         """Returns the Q values, of shape `(..., n_critics)`."""
+        x = jnp.concatenate([obs, action], axis=-1)
+        if self.layout == "separate":
+            q = [MLP(self.hidden, 1, name=f"q{i}")(x) for i in range(self.n_critics)]
+            return jnp.concatenate(q, axis=-1)
+        if self.layout != "stacked":
+            raise ValueError(
+                f"Critic.layout={self.layout!r} is not one of {', '.join(CRITIC_LAYOUTS)}"
+            )
         ensemble = nn.vmap(
             MLP,
             variable_axes={"params": 0},
@@ -81,7 +98,7 @@ class Critic(nn.Module):
             out_axes=-1,
             axis_size=self.n_critics,
         )
-        q = ensemble(self.hidden, 1)(jnp.concatenate([obs, action], axis=-1))
+        q = ensemble(self.hidden, 1)(x)
         return jnp.squeeze(q, axis=-2)
 
 
@@ -99,7 +116,10 @@ class SACNetworks:
 
 
 def make_networks(
-    obs_size: int, action_size: int, hidden: Sequence[int] = (256, 256)
+    obs_size: int,
+    action_size: int,
+    hidden: Sequence[int] = (256, 256),
+    critic_layout: str = "stacked",
 ) -> SACNetworks:
     """Builds the actor and critic modules.
 
@@ -108,13 +128,16 @@ def make_networks(
         modules infer it from their input).
       action_size: dimension of the action.
       hidden: widths of the hidden layers of both networks.
+      critic_layout: how the twin critics' parameters are laid out (`CRITIC_LAYOUTS`).
 
     Returns:
       The `SACNetworks`.
     """
     del obs_size
     hidden = tuple(hidden)
-    return SACNetworks(actor=Actor(action_size, hidden), critic=Critic(hidden))
+    return SACNetworks(
+        actor=Actor(action_size, hidden), critic=Critic(hidden, layout=critic_layout)
+    )
 
 
 def init_params(
@@ -130,7 +153,8 @@ def init_params(
 
     Returns:
       `(actor_params, critic_params)`: the variable dicts (`{"params": ...}`) that the
-      modules' `apply` takes. Every critic leaf has a leading axis of `n_critics`.
+      modules' `apply` takes. In the "stacked" layout every critic leaf has a leading axis
+      of `n_critics`.
     """
     actor_key, critic_key = jax.random.split(key)
     obs = jnp.zeros((1, obs_size), jnp.float32)

@@ -25,6 +25,19 @@ from mjx_toolgym.tasks import CONTACT_SOLIMP, TOOLS, task_overrides
 
 UPDATE_ORDERS = ("sequential", "simultaneous")
 """Values of `TrainConfig.update_order`."""
+LEARN_GATES = ("cond", "select")
+"""Values of `TrainConfig.learn_gate`."""
+LEARNER_FIELDS = (
+    "actor_params",
+    "critic_params",
+    "target_critic_params",
+    "log_alpha",
+    "actor_opt",
+    "critic_opt",
+    "alpha_opt",
+    "grad_steps",
+)
+"""The `TrainState` fields that a gradient step changes."""
 
 EVAL_SEED_BASE = 2**30
 """Held-out evaluation episodes use keys PRNGKey(EVAL_SEED_BASE + i): a root disjoint from
@@ -63,6 +76,13 @@ class TrainConfig:
         critic this step has just updated. "simultaneous": every loss of a step reads the
         parameters the step started from, as brax's SAC does; XLA may then run the actor's
         and the critic's work side by side (`UPDATE_ORDERS`).
+      learn_gate: how an env step skips its gradient steps while the buffer holds fewer than
+        `learning_starts` transitions. "cond": a `lax.cond` runs them only once it is full
+        enough. "select": they always run and their result is kept only then (what `vmap`
+        over seeds turns the cond into anyway); the same training, with the warm-up's
+        gradient work spent for nothing but no conditional in the step (`LEARN_GATES`).
+      critic_layout: the twin critics' parameter layout, "stacked" (one `nn.vmap`-ed MLP)
+        or "separate" (two MLPs, as brax's) (`networks.CRITIC_LAYOUTS`); the same networks.
       hidden: sizes of the hidden layers of actor and critics (paper: 256, 256).
       normalize_obs: normalise observations with running statistics.
       steps_per_epoch: vectorised env steps per jitted epoch (between logs).
@@ -104,6 +124,8 @@ class TrainConfig:
     target_entropy_anneal_from: int = 0
     target_entropy_anneal_steps: int = 0
     update_order: str = "sequential"
+    learn_gate: str = "cond"
+    critic_layout: str = "stacked"
     hidden: tuple[int, ...] = (256, 256)
     normalize_obs: bool = True
     steps_per_epoch: int = 50
@@ -232,6 +254,14 @@ def make_train_config(**overrides: Any) -> TrainConfig:
         _fail("contact", config.contact, f"choose one of {', '.join(CONTACT_SOLIMP)}")
     if config.update_order not in UPDATE_ORDERS:
         _fail("update_order", config.update_order, f"choose one of {', '.join(UPDATE_ORDERS)}")
+    if config.learn_gate not in LEARN_GATES:
+        _fail("learn_gate", config.learn_gate, f"choose one of {', '.join(LEARN_GATES)}")
+    if config.critic_layout not in networks.CRITIC_LAYOUTS:
+        _fail(
+            "critic_layout",
+            config.critic_layout,
+            f"choose one of {', '.join(networks.CRITIC_LAYOUTS)}",
+        )
     return config
 
 
@@ -385,7 +415,7 @@ def make_train_fns(config: TrainConfig, mesh: Any = None) -> TrainFns:
     env = make_env(config.tool, **task_overrides(config))
     bare_env = env.unwrapped if hasattr(env, "unwrapped") else env.env
     obs_size, action_size = env.observation_size, env.action_size
-    nets = networks.make_networks(obs_size, action_size, config.hidden)
+    nets = networks.make_networks(obs_size, action_size, config.hidden, config.critic_layout)
     actor_tx = optax.adam(config.actor_lr)
     critic_tx = optax.adam(config.critic_lr)
     alpha_tx = optax.adam(config.alpha_lr)
@@ -451,6 +481,20 @@ def make_train_fns(config: TrainConfig, mesh: Any = None) -> TrainFns:
         ready = state.replay.size >= max(config.learning_starts, config.batch_size)
         if config.grad_steps_per_env_step == 0:
             return skip(state)
+        if config.learn_gate == "select":
+            learned, metrics = run(state)
+            # Only the learner's fields are selected: a select over the replay buffer would
+            # be a pass over all of it at every env step.
+            kept = {
+                name: jax.tree_util.tree_map(
+                    lambda new, old: jnp.where(ready, new, old),
+                    getattr(learned, name),
+                    getattr(state, name),
+                )
+                for name in LEARNER_FIELDS
+            }
+            metrics = jax.tree_util.tree_map(lambda m: jnp.where(ready, m, 0.0), metrics)
+            return state.replace(**kept), metrics
         return jax.lax.cond(ready, run, skip, state)
 
     def env_step(state: TrainState, _):
