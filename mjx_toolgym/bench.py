@@ -676,12 +676,15 @@ def bench_train(tool: str, args: argparse.Namespace) -> Iterator[dict[str, Any]]
     section: dict[str, Any] = {"settings": settings}
     variants = settings["variants"]
     if not args.train_skip_throughput:
-        for overrides in variants:
+        # The first build, then brax, then the other builds: a run cut off by a time limit
+        # keeps the main comparison.
+        for i, overrides in enumerate(variants):
             key = project_key(overrides)
             section = {**section, key: bench_project_sac(tool, settings, overrides)}
             yield section
-        section = {**section, "brax": bench_brax_sac(tool, settings)}
-        yield section
+            if i == 0:
+                section = {**section, "brax": bench_brax_sac(tool, settings)}
+                yield section
     if args.train_success_threshold is not None:
         threshold, seconds = args.train_success_threshold, args.train_seconds
         ttt: dict[str, Any] = {
