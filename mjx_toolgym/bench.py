@@ -476,23 +476,24 @@ def _variants(orders: list[str], extra: list[dict[str, str]]) -> list[dict[str, 
 
     A field set to its default value is dropped, so a variant that restates the default is
     the default build (one key, timed once)."""
-    defaults = TrainConfig()
     variants: list[dict[str, str]] = []
     for overrides in [{"update_order": order} for order in orders] + list(extra):
-        changed = {f: v for f, v in overrides.items() if getattr(defaults, f) != v}
+        changed = _changed_fields(overrides)
         if changed not in variants:
             variants.append(changed)
     return variants
 
 
-def project_key(overrides: dict[str, str] | str) -> str:
-    """The result key of one build of the project's SAC: "project" for the defaults, else
-    "project_" and the changed values (an update order alone may be given as a string)."""
-    if isinstance(overrides, str):
-        overrides = {"update_order": overrides}
+def _changed_fields(overrides: dict[str, str]) -> dict[str, str]:
+    """`overrides` without the fields it sets to their `TrainConfig` default."""
     defaults = TrainConfig()
-    changed = [v for f, v in overrides.items() if getattr(defaults, f) != v]
-    return "_".join(["project", *changed])
+    return {f: v for f, v in overrides.items() if getattr(defaults, f) != v}
+
+
+def project_key(overrides: dict[str, str]) -> str:
+    """The result key of one build of the project's SAC: "project" for the defaults, else
+    "project_" and the changed values."""
+    return "_".join(["project", *_changed_fields(overrides).values()])
 
 
 def _trainer_rows(section: dict[str, Any]) -> list[tuple[str, str]]:

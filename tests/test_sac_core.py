@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax
@@ -491,6 +492,24 @@ def test_update_order_sets_only_which_critic_the_actor_climbs(nets, params):
         expected = optax.apply_updates(start.actor_params, updates)
         for a, b in zip(leaves(state.actor_params), leaves(expected), strict=True):
             np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+
+
+def test_a_gradient_step_changes_exactly_the_learner_fields(nets, params):
+    """`LEARNER_FIELDS` (what the select gate keeps) must list every field a step writes."""
+    from mjx_toolgym.sac.trainer import LEARNER_FIELDS, TrainState
+
+    start, after, _, _ = _one_gradient_step(nets, params, "sequential")
+
+    def changed(name):
+        pairs = zip(
+            jax.tree_util.tree_leaves(getattr(start, name)),
+            jax.tree_util.tree_leaves(getattr(after, name)),
+            strict=True,
+        )
+        return any(not np.array_equal(a, b) for a, b in pairs)
+
+    names = [field.name for field in dataclasses.fields(TrainState)]
+    assert {name for name in names if changed(name)} == set(LEARNER_FIELDS)
 
 
 def test_update_order_rejects_unknown_values():
