@@ -14,8 +14,9 @@
   contact); img/grid_success_curves_stiff.png the stiff-contact grid
 - img/grid_moving_grasp_curves.png: the same for the moving-grasp grid (H200,
   results/gpu/grid_moving_grasp/)
-- img/grid_moving_grasp_curves_soft.png: its anchor arm on the soft contact (H100,
-  results/gpu/grid_soft_session7/)
+- img/grid_moving_grasp_curves_soft.png: the moving grasp on the soft contact, the anchor
+  arm (H100, results/gpu/grid_soft_session7/) and the no-anchor arm (H200,
+  results/gpu/grid_soft_session9/)
 """
 
 from __future__ import annotations
@@ -65,13 +66,24 @@ def learning_curve(metrics: Path, out: Path, title: str, x_wall: bool, eval_labe
 GRID = RESULTS / "gpu" / "grid_soft"
 GRID_STIFF = RESULTS / "gpu" / "grid"
 GRID_MOVING_GRASP = RESULTS / "gpu" / "grid_moving_grasp"
-GRID_MOVING_GRASP_SOFT = RESULTS / "gpu" / "grid_soft_session7"
+# The soft moving grasp's arms were trained in different sessions: anchor in the seventh,
+# no anchor in the ninth; each unit is read from the first of these folders that holds it.
+GRID_MOVING_GRASP_SOFT = (
+    RESULTS / "gpu" / "grid_soft_session7",
+    RESULTS / "gpu" / "grid_soft_session9",
+)
 ARMS = (("anchor", "with anchor", "C0"), ("noanchor", "w/o anchor", "C3"))
 
 
-def _grid_seeds(tool: str, arm: str, grid: Path = GRID, suffix: str = "") -> list[list[dict]]:
-    unit = grid / f"{tool}_{arm}{suffix}"
-    return [_rows(path) for path in sorted(unit.glob("seed*/metrics.jsonl"))]
+def _grid_seeds(
+    tool: str, arm: str, grid: Path | tuple[Path, ...] = GRID, suffix: str = ""
+) -> list[list[dict]]:
+    """Every seed's metrics rows of one unit, from the first folder of `grid` that has it."""
+    for folder in (grid,) if isinstance(grid, Path) else grid:
+        seeds = sorted((folder / f"{tool}_{arm}{suffix}").glob("seed*/metrics.jsonl"))
+        if seeds:
+            return [_rows(path) for path in seeds]
+    return []
 
 
 def _held_out(ax, rows: list[dict], color: str, label: str | None, marker_size: float) -> None:
@@ -117,7 +129,9 @@ def fig5(tool: str, out: Path, grid: Path, subtitle: str) -> None:
     plt.close(fig)
 
 
-def grid_success(out: Path, grid: Path = GRID, suffix: str = "", title: str = "") -> None:
+def grid_success(
+    out: Path, grid: Path | tuple[Path, ...] = GRID, suffix: str = "", title: str = ""
+) -> None:
     """Held-out success against env steps, one panel per tool, every seed of both arms."""
     fig, ax = plt.subplots(1, len(TOOLS), figsize=(12, 3.1 if title else 2.8), sharey=True)
     for a, tool in zip(ax, TOOLS, strict=True):
@@ -210,7 +224,8 @@ def main() -> None:
         IMG / "grid_moving_grasp_curves_soft.png",
         GRID_MOVING_GRASP_SOFT,
         "_grasp",
-        "moving grasp, soft contact, anchor arm (3 seeds, 2048 envs each), one H100, 2026-12-14",
+        "moving grasp, soft contact, 3 seeds per arm, 2048 envs each; anchor arm one H100 "
+        "(2026-12-14), no-anchor arm one H200 (2026-12-15)",
     )
     learning_curve(
         RESULTS / "gpu" / "normal_wrench_anchor_h100" / "metrics.jsonl",
