@@ -109,10 +109,11 @@ def test_observation_layout_and_anchor():
 def test_nonfinite_state_ends_only_that_episode():
     env = mjx_toolgym.make_env("normal_wrench", auto_reset=False)
     keys = jax.random.split(jax.random.PRNGKey(4), 2)
-    state = jax.vmap(env.reset)(keys)
+    # Jitted: run op by op, vmap over mjx.step takes longer than compiling it.
+    state = jax.jit(jax.vmap(env.reset))(keys)
     poisoned = state.pipeline_state.qvel.at[0].set(jnp.array([jnp.inf, 0.0, 0.0, 0.0]))
     state = state.replace(pipeline_state=state.pipeline_state.replace(qvel=poisoned))
-    stepped = jax.vmap(env.step)(state, jnp.zeros((2, 4)))
+    stepped = jax.jit(jax.vmap(env.step))(state, jnp.zeros((2, 4)))
     assert stepped.metrics["nonfinite"].tolist() == [1.0, 0.0]
     assert stepped.done.tolist() == [1.0, 0.0]
     assert stepped.info["truncated"].tolist() == [1.0, 0.0]
