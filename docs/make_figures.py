@@ -17,6 +17,9 @@
 - img/grid_moving_grasp_curves_soft.png: the moving grasp on the soft contact, the anchor
   arm (H100, results/gpu/grid_soft_session7/) and the no-anchor arm (H200,
   results/gpu/grid_soft_session9/)
+- img/time_to_success.png: held-out success against wall time and env steps, the project's
+  SAC and brax's SAC at matched settings, both H100 calls of the tenth session
+  (results/gpu/bench_train_session10/call*_time_to_threshold/)
 """
 
 from __future__ import annotations
@@ -194,8 +197,45 @@ def throughput(out: Path) -> None:
     plt.close(fig)
 
 
+TIME_TO_THRESHOLD = RESULTS / "gpu" / "bench_train_session10"
+
+
+def time_to_success(out: Path, folder: Path) -> None:
+    """Held-out success of both trainers against wall time (left) and env steps (right)."""
+    calls = sorted(folder.glob("call*_time_to_threshold/bench_*.json"))
+    fig, ax = plt.subplots(1, 2, figsize=(8, 3))
+    for call, style in zip(calls, ("o-", "s--"), strict=False):
+        ttt = json.loads(call.read_text())["train"]["time_to_threshold"]
+        label_call = call.parent.name.split("_")[0]
+        for key, label, color in (("project", "project SAC", "C0"), ("brax", "brax SAC", "C1")):
+            evals = ttt[key]["evals"]
+            success = [100 * e["eval_success"] for e in evals]
+            for a, x in (
+                (ax[0], [e["wall_s"] for e in evals]),
+                (ax[1], [e["env_steps"] / 1e6 for e in evals]),
+            ):
+                a.plot(x, success, style, color=color, ms=3, lw=1, label=f"{label}, {label_call}")
+    for a, xlabel in zip(
+        ax, ("wall time from the trainer's start, s", "env steps (millions)"), strict=True
+    ):
+        a.axhline(100 * ttt["threshold"], color="gray", ls="--", lw=1)
+        a.set_xlabel(xlabel)
+        a.set_ylabel("held-out success %")
+        a.grid(alpha=0.3)
+    ax[0].legend(fontsize=6.5)
+    fig.suptitle(
+        "normal wrench, 2048 envs, batch 2048, 32 grad steps per env step; one H100, "
+        "2026-12-16 (call 1 cold compile cache, call 2 warm)",
+        fontsize=8,
+    )
+    fig.tight_layout()
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+
+
 def main() -> None:
     throughput(IMG / "throughput.png")
+    time_to_success(IMG / "time_to_success.png", TIME_TO_THRESHOLD)
     fig5("pipe_wrench", IMG / "fig5_pipe_wrench.png", GRID, "one H100, 2026-12-14, soft contact")
     fig5(
         "pipe_wrench",

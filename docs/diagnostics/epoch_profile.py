@@ -1,0 +1,209 @@
+"""Where does a training epoch's device time go? Profile the project's SAC and brax's SAC.
+
+    python docs/diagnostics/epoch_profile.py [bench --train flags] --out DIR
+
+Takes the bench's training settings (`python -m mjx_toolgym.bench --train ...` flags, parsed
+by the bench itself so the builds are the ones it times), runs each trainer past its compile
+and its buffer warm-up, then records one steady training epoch under `jax.profiler` with a
+Perfetto trace, and sums the trace's device events per XLA module: kernel count, summed
+kernel time, and the span from the module's first kernel to its last. The span minus the
+kernel time is time the device sat idle inside the epoch (launch gaps, host round trips);
+the kernel time splits into named groups (GEMMs, fusions, copies, ...). A diagnostic for
+docs/BENCHMARKS.md, not part of the product.
+
+brax's epoch is caught from its progress callback: the trace starts at the eval after
+training epoch 1 and stops at the one after epoch 2, so it holds one epoch and one eval,
+which are told apart by their module names.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import gzip
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+
+from mjx_toolgym import bench
+from mjx_toolgym.sac.trainer import make_train_fns
+
+
+def _trace_file(log_dir: Path) -> Path:
+    found = sorted(log_dir.rglob("*.trace.json.gz")) or sorted(log_dir.rglob("*.json.gz"))
+    if not found:
+        raise FileNotFoundError(f"no Perfetto trace under {log_dir}")
+    return found[-1]
+
+
+def _kernel_group(name: str) -> str:
+    lowered = name.lower()
+    for key, group in (
+        ("gemm", "gemm"),
+        ("cutlass", "gemm"),
+        ("cublas", "gemm"),
+        ("triton", "triton fusion"),
+        ("memcpy", "memcpy"),
+        ("memset", "memset"),
+        ("copy", "copy"),
+        ("scatter", "scatter"),
+        ("gather", "gather"),
+        ("sort", "sort"),
+        ("reduce", "reduction"),
+        ("fusion", "loop fusion"),
+    ):
+        if key in lowered:
+            return group
+    return "other"
+
+
+def summarize_trace(path: Path) -> dict[str, Any]:
+    """Per XLA module: device events, kernel time, span and idle time, kernel groups.
+
+    Args:
+      path: a Perfetto (Chrome trace event) JSON, gzipped, as `jax.profiler` writes it.
+
+    Returns:
+      {"device_pids": [...], "modules": {module: {...}}}, modules sorted by kernel time.
+    """
+    with gzip.open(path, "rt") as f:
+        trace = json.load(f)
+    events = trace["traceEvents"] if isinstance(trace, dict) else trace
+    names = {
+        e["pid"]: e.get("args", {}).get("name", "")
+        for e in events
+        if e.get("ph") == "M" and e.get("name") == "process_name"
+    }
+    device_pids = {pid for pid, name in names.items() if "device:" in name.lower()}
+    device_pids -= {pid for pid, name in names.items() if "host" in name.lower()}
+    per_module: dict[str, dict[str, Any]] = collections.defaultdict(
+        lambda: {
+            "events": 0,
+            "kernel_us": 0.0,
+            "start_us": float("inf"),
+            "end_us": 0.0,
+            "groups": collections.Counter(),
+            "group_counts": collections.Counter(),
+            "top": collections.Counter(),
+        }
+    )
+    for e in events:
+        if e.get("ph") != "X" or e.get("pid") not in device_pids:
+            continue
+        args = e.get("args", {})
+        module = args.get("hlo_module") or args.get("XlaModule") or "?"
+        row = per_module[module]
+        dur = float(e.get("dur", 0.0))
+        row["events"] += 1
+        row["kernel_us"] += dur
+        row["start_us"] = min(row["start_us"], float(e["ts"]))
+        row["end_us"] = max(row["end_us"], float(e["ts"]) + dur)
+        group = _kernel_group(e.get("name", ""))
+        row["groups"][group] += dur
+        row["group_counts"][group] += 1
+        row["top"][args.get("hlo_op") or e.get("name", "?")] += dur
+    modules = {}
+    for module, row in sorted(per_module.items(), key=lambda kv: -kv[1]["kernel_us"]):
+        span = row["end_us"] - row["start_us"]
+        modules[module] = {
+            "events": row["events"],
+            "kernel_ms": row["kernel_us"] / 1e3,
+            "span_ms": span / 1e3,
+            "idle_ms": (span - row["kernel_us"]) / 1e3,
+            "groups_ms": {k: v / 1e3 for k, v in row["groups"].most_common()},
+            "group_counts": dict(row["group_counts"].most_common()),
+            "top_ops_ms": {k: v / 1e3 for k, v in row["top"].most_common(25)},
+        }
+    # The first device events as written, so that a trace whose args name modules otherwise
+    # can still be read (the field names differ between profiler versions).
+    sample = [e for e in events if e.get("ph") == "X" and e.get("pid") in device_pids][:30]
+    return {
+        "device_pids": sorted(names[p] for p in device_pids),
+        "modules": modules,
+        "sample_device_events": sample,
+    }
+
+
+def profile_project(tool: str, settings: dict[str, Any], log_dir: Path) -> dict[str, Any]:
+    """One steady epoch of the project's SAC (the bench's default build) under the profiler."""
+    config = bench._project_config(tool, settings)
+    fns = make_train_fns(config)
+    epoch_fn = jax.jit(fns.epoch, donate_argnums=0)
+    state = jax.block_until_ready(jax.jit(fns.init)(jax.random.PRNGKey(config.seed)))
+    per_epoch = config.num_envs * config.steps_per_epoch
+    warm_epochs = max(-(-config.learning_starts // per_epoch), 1) + 1
+    for _ in range(warm_epochs):
+        state, _ = jax.block_until_ready(epoch_fn(state))
+    jax.profiler.start_trace(str(log_dir), create_perfetto_trace=True)
+    start = time.perf_counter()
+    state, _ = jax.block_until_ready(epoch_fn(state))
+    wall_s = time.perf_counter() - start
+    jax.profiler.stop_trace()
+    return {"epoch_wall_s": wall_s, "warm_epochs": warm_epochs}
+
+
+def profile_brax(tool: str, settings: dict[str, Any], log_dir: Path) -> dict[str, Any]:
+    """brax's epoch 2 (and the eval after it) under the profiler, from its progress callback."""
+    from mjx_toolgym import _brax_peer
+
+    calls = {"n": 0, "t": 0.0}
+
+    def on_progress(step: int, metrics: dict[str, Any]) -> None:
+        calls["n"] += 1
+        if calls["n"] == 2:  # the eval after training epoch 1: compile is behind
+            jax.profiler.start_trace(str(log_dir), create_perfetto_trace=True)
+            calls["t"] = time.perf_counter()
+        elif calls["n"] == 3:
+            calls["t"] = time.perf_counter() - calls["t"]
+            jax.profiler.stop_trace()
+
+    epochs = 3
+    _brax_peer.run_brax_sac(
+        **bench._brax_kwargs(tool, settings),
+        num_timesteps=bench._brax_timesteps(settings, epochs),
+        num_evals=epochs + 1,
+        progress_fn=on_progress,
+    )
+    return {"epoch_and_eval_wall_s": calls["t"]}
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, required=True, help="folder for traces and JSON")
+    parser.add_argument("--only", choices=("project", "brax"), default=None)
+    own, rest = parser.parse_known_args(argv)
+    args = bench.parse_args(["--train", *rest])
+    settings = bench.train_settings(args)
+    own.out.mkdir(parents=True, exist_ok=True)
+    device = jax.devices()[0]
+    record: dict[str, Any] = {
+        "device": {"platform": device.platform, "device_kind": device.device_kind},
+        "settings": settings,
+        "command": " ".join(["python docs/diagnostics/epoch_profile.py", *sys.argv[1:]]),
+    }
+    for name, fn in (("project", profile_project), ("brax", profile_brax)):
+        if own.only not in (None, name):
+            continue
+        log_dir = own.out / f"trace_{name}"
+        timing = fn(args.tool, settings, log_dir)
+        trace = _trace_file(log_dir)
+        (own.out / f"{name}_trace.json.gz").write_bytes(trace.read_bytes())
+        record[name] = {**timing, **summarize_trace(trace)}
+        (own.out / "epoch_profile.json").write_text(json.dumps(record, indent=2) + "\n")
+        mods = record[name]["modules"]
+        print(name, timing, flush=True)
+        for module, row in list(mods.items())[:4]:
+            print(
+                f"  {module}: {row['events']} events, kernels {row['kernel_ms']:.1f} ms, "
+                f"span {row['span_ms']:.1f} ms, idle {row['idle_ms']:.1f} ms",
+                flush=True,
+            )
+            print("   ", {k: round(v, 1) for k, v in row["groups_ms"].items()}, flush=True)
+
+
+if __name__ == "__main__":
+    main()
