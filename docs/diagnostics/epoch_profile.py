@@ -1,14 +1,18 @@
 """Where does a training epoch's device time go? Profile the project's SAC and brax's SAC.
 
     python docs/diagnostics/epoch_profile.py [bench --train flags] --out DIR
+    python docs/diagnostics/epoch_profile.py --out DIR --reread TRACE [TRACE ...]
 
 Takes the bench's training settings (`python -m mjx_toolgym.bench --train ...` flags, parsed
 by the bench itself so the builds are the ones it times), runs each trainer past its compile
 and its buffer warm-up, then records one steady training epoch under `jax.profiler` with a
 Perfetto trace, and sums the trace's device events per XLA module: kernel count, summed
-kernel time, and the span from the module's first kernel to its last. The span minus the
-kernel time is time the device sat idle inside the epoch (launch gaps, host round trips);
-the kernel time splits into named groups (GEMMs, fusions, copies, ...). A diagnostic for
+kernel time, and the span from the module's first kernel to its last. The span less the
+time some kernel was running is time the device sat idle inside the epoch (launch gaps,
+host round trips);
+the kernel time splits into named groups (GEMMs, fusions, copies, ...), and the idle time by
+the op whose kernels ended each idle stretch. `--reread` summarizes saved traces again
+(each trainer's trace is copied to DIR/NAME_trace.json.gz). A diagnostic for
 docs/BENCHMARKS.md, not part of the product.
 
 brax's epoch is caught from its progress callback: the trace starts at the eval after
@@ -61,6 +65,41 @@ def _kernel_group(name: str) -> str:
     return "other"
 
 
+def _gaps_before_ops(
+    events: list[dict[str, Any]], device_pids: set[int]
+) -> dict[str, tuple[dict[str, float], dict[str, int], float]]:
+    """Per module: idle (ms) before each op's kernels, each op's kernel count, all idle (ms).
+
+    Walks each module's device events in time order; a stretch with no kernel running is
+    charged to the op (`hlo_op`) of the kernel that ends it, so the table says which ops the
+    device waited for. The 25 ops with the most idle before them are kept.
+    """
+    by_module: dict[str, list[dict[str, Any]]] = collections.defaultdict(list)
+    for e in events:
+        if e.get("ph") == "X" and e.get("pid") in device_pids:
+            args = e.get("args", {})
+            by_module[args.get("hlo_module") or args.get("XlaModule") or "?"].append(e)
+    out = {}
+    for module, module_events in by_module.items():
+        module_events.sort(key=lambda e: float(e["ts"]))
+        gap_us: collections.Counter = collections.Counter()
+        counts: collections.Counter = collections.Counter()
+        busy_until = float(module_events[0]["ts"])
+        for e in module_events:
+            op = e.get("args", {}).get("hlo_op") or e.get("name", "?")
+            counts[op] += 1
+            start = float(e["ts"])
+            if start > busy_until:
+                gap_us[op] += start - busy_until
+            busy_until = max(busy_until, start + float(e.get("dur", 0.0)))
+        out[module] = (
+            {op: us / 1e3 for op, us in gap_us.most_common(25)},
+            dict(counts),
+            sum(gap_us.values()) / 1e3,
+        )
+    return out
+
+
 def summarize_trace(path: Path) -> dict[str, Any]:
     """Per XLA module: device events, kernel time, span and idle time, kernel groups.
 
@@ -106,17 +145,24 @@ def summarize_trace(path: Path) -> dict[str, Any]:
         row["groups"][group] += dur
         row["group_counts"][group] += 1
         row["top"][args.get("hlo_op") or e.get("name", "?")] += dur
+    gaps = _gaps_before_ops(events, device_pids)
     modules = {}
     for module, row in sorted(per_module.items(), key=lambda kv: -kv[1]["kernel_us"]):
         span = row["end_us"] - row["start_us"]
+        gap_ms, op_counts, idle_ms = gaps[module]
+        # Kernels can overlap, so the idle is the span less the union of kernel intervals
+        # (the sum of the gaps), not the span less the summed kernel time.
         modules[module] = {
             "events": row["events"],
             "kernel_ms": row["kernel_us"] / 1e3,
             "span_ms": span / 1e3,
-            "idle_ms": (span - row["kernel_us"]) / 1e3,
+            "idle_ms": idle_ms,
+            "busy_ms": span / 1e3 - idle_ms,
             "groups_ms": {k: v / 1e3 for k, v in row["groups"].most_common()},
             "group_counts": dict(row["group_counts"].most_common()),
             "top_ops_ms": {k: v / 1e3 for k, v in row["top"].most_common(25)},
+            "top_ops_events": {k: op_counts.get(k, 0) for k, _ in row["top"].most_common(25)},
+            "gap_before_ops_ms": gap_ms,
         }
     # The first device events as written, so that a trace whose args name modules otherwise
     # can still be read (the field names differ between profiler versions).
@@ -175,7 +221,21 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="folder for traces and JSON")
     parser.add_argument("--only", choices=("project", "brax"), default=None)
+    parser.add_argument(
+        "--reread",
+        type=Path,
+        nargs="+",
+        metavar="TRACE",
+        help="only summarize these saved traces (*.trace.json.gz) into --out/reread.json",
+    )
     own, rest = parser.parse_known_args(argv)
+    if own.reread:
+        own.out.mkdir(parents=True, exist_ok=True)
+        summary = {str(path): summarize_trace(path) for path in own.reread}
+        for row in summary.values():
+            row.pop("sample_device_events")
+        (own.out / "reread.json").write_text(json.dumps(summary, indent=2) + "\n")
+        return
     args = bench.parse_args(["--train", *rest])
     settings = bench.train_settings(args)
     own.out.mkdir(parents=True, exist_ok=True)
