@@ -9,11 +9,10 @@ and its buffer warm-up, then records one steady training epoch under `jax.profil
 Perfetto trace, and sums the trace's device events per XLA module: kernel count, summed
 kernel time, and the span from the module's first kernel to its last. The span less the
 time some kernel was running is time the device sat idle inside the epoch (launch gaps,
-host round trips);
-the kernel time splits into named groups (GEMMs, fusions, copies, ...), and the idle time by
-the op whose kernels ended each idle stretch. `--reread` summarizes saved traces again
-(each trainer's trace is copied to DIR/NAME_trace.json.gz). A diagnostic for
-docs/BENCHMARKS.md, not part of the product.
+host round trips). The kernel time splits into named groups (GEMMs, fusions, copies, ...),
+and the idle time by the op whose kernels ended each idle stretch. `--reread` summarizes
+saved traces again (each trainer's trace is copied to DIR/NAME_trace.json.gz). A diagnostic
+for docs/BENCHMARKS.md, not part of the product.
 
 brax's epoch is caught from its progress callback: the trace starts at the eval after
 training epoch 1 and stops at the one after epoch 2, so it holds one epoch and one eval,
@@ -65,49 +64,57 @@ def _kernel_group(name: str) -> str:
     return "other"
 
 
-def _gaps_before_ops(
-    events: list[dict[str, Any]], device_pids: set[int]
-) -> dict[str, tuple[dict[str, float], dict[str, int], float]]:
-    """Per module: idle (ms) before each op's kernels, each op's kernel count, all idle (ms).
+def _module_row(module_events: list[dict[str, Any]]) -> dict[str, Any]:
+    """One module's device events, in time order, summed in a single walk.
 
-    Walks each module's device events in time order; a stretch with no kernel running is
-    charged to the op (`hlo_op`) of the kernel that ends it, so the table says which ops the
-    device waited for. The 25 ops with the most idle before them are kept.
+    A stretch with no kernel running is charged to the op (`hlo_op`) of the kernel that
+    ends it, so `gap_before_ops_ms` says which ops the device waited for. Kernels can
+    overlap, so the idle is the span less the union of kernel intervals (the sum of the
+    gaps), not the span less the summed kernel time.
     """
-    by_module: dict[str, list[dict[str, Any]]] = collections.defaultdict(list)
-    for e in events:
-        if e.get("ph") == "X" and e.get("pid") in device_pids:
-            args = e.get("args", {})
-            by_module[args.get("hlo_module") or args.get("XlaModule") or "?"].append(e)
-    out = {}
-    for module, module_events in by_module.items():
-        module_events.sort(key=lambda e: float(e["ts"]))
-        gap_us: collections.Counter = collections.Counter()
-        counts: collections.Counter = collections.Counter()
-        busy_until = float(module_events[0]["ts"])
-        for e in module_events:
-            op = e.get("args", {}).get("hlo_op") or e.get("name", "?")
-            counts[op] += 1
-            start = float(e["ts"])
-            if start > busy_until:
-                gap_us[op] += start - busy_until
-            busy_until = max(busy_until, start + float(e.get("dur", 0.0)))
-        out[module] = (
-            {op: us / 1e3 for op, us in gap_us.most_common(25)},
-            dict(counts),
-            sum(gap_us.values()) / 1e3,
-        )
-    return out
+    kernel_us: collections.Counter = collections.Counter()
+    op_counts: collections.Counter = collections.Counter()
+    gap_us: collections.Counter = collections.Counter()
+    groups_us: collections.Counter = collections.Counter()
+    group_counts: collections.Counter = collections.Counter()
+    start_us = busy_until = float(module_events[0]["ts"])
+    for e in module_events:
+        op = e.get("args", {}).get("hlo_op") or e.get("name", "?")
+        begin, dur = float(e["ts"]), float(e.get("dur", 0.0))
+        kernel_us[op] += dur
+        op_counts[op] += 1
+        if begin > busy_until:
+            gap_us[op] += begin - busy_until
+        busy_until = max(busy_until, begin + dur)
+        group = _kernel_group(e.get("name", ""))
+        groups_us[group] += dur
+        group_counts[group] += 1
+    span_ms = (busy_until - start_us) / 1e3
+    idle_ms = sum(gap_us.values()) / 1e3
+    top_ops = kernel_us.most_common(25)
+    return {
+        "events": len(module_events),
+        "kernel_ms": sum(kernel_us.values()) / 1e3,
+        "span_ms": span_ms,
+        "idle_ms": idle_ms,
+        "busy_ms": span_ms - idle_ms,
+        "groups_ms": {k: v / 1e3 for k, v in groups_us.most_common()},
+        "group_counts": dict(group_counts.most_common()),
+        "top_ops_ms": {k: v / 1e3 for k, v in top_ops},
+        "top_ops_events": {k: op_counts[k] for k, _ in top_ops},
+        "gap_before_ops_ms": {op: us / 1e3 for op, us in gap_us.most_common(25)},
+    }
 
 
 def summarize_trace(path: Path) -> dict[str, Any]:
-    """Per XLA module: device events, kernel time, span and idle time, kernel groups.
+    """Per XLA module: device events, kernel time, span, idle time and where it lies.
 
     Args:
       path: a Perfetto (Chrome trace event) JSON, gzipped, as `jax.profiler` writes it.
 
     Returns:
-      {"device_pids": [...], "modules": {module: {...}}}, modules sorted by kernel time.
+      {"device_pids": [...], "modules": {module: {...}}, "sample_device_events": [...]},
+      modules sorted by kernel time.
     """
     with gzip.open(path, "rt") as f:
         trace = json.load(f)
@@ -119,58 +126,18 @@ def summarize_trace(path: Path) -> dict[str, Any]:
     }
     device_pids = {pid for pid, name in names.items() if "device:" in name.lower()}
     device_pids -= {pid for pid, name in names.items() if "host" in name.lower()}
-    per_module: dict[str, dict[str, Any]] = collections.defaultdict(
-        lambda: {
-            "events": 0,
-            "kernel_us": 0.0,
-            "start_us": float("inf"),
-            "end_us": 0.0,
-            "groups": collections.Counter(),
-            "group_counts": collections.Counter(),
-            "top": collections.Counter(),
-        }
-    )
-    for e in events:
-        if e.get("ph") != "X" or e.get("pid") not in device_pids:
-            continue
+    device_events = [e for e in events if e.get("ph") == "X" and e.get("pid") in device_pids]
+    by_module: dict[str, list[dict[str, Any]]] = collections.defaultdict(list)
+    for e in sorted(device_events, key=lambda e: float(e["ts"])):
         args = e.get("args", {})
-        module = args.get("hlo_module") or args.get("XlaModule") or "?"
-        row = per_module[module]
-        dur = float(e.get("dur", 0.0))
-        row["events"] += 1
-        row["kernel_us"] += dur
-        row["start_us"] = min(row["start_us"], float(e["ts"]))
-        row["end_us"] = max(row["end_us"], float(e["ts"]) + dur)
-        group = _kernel_group(e.get("name", ""))
-        row["groups"][group] += dur
-        row["group_counts"][group] += 1
-        row["top"][args.get("hlo_op") or e.get("name", "?")] += dur
-    gaps = _gaps_before_ops(events, device_pids)
-    modules = {}
-    for module, row in sorted(per_module.items(), key=lambda kv: -kv[1]["kernel_us"]):
-        span = row["end_us"] - row["start_us"]
-        gap_ms, op_counts, idle_ms = gaps[module]
-        # Kernels can overlap, so the idle is the span less the union of kernel intervals
-        # (the sum of the gaps), not the span less the summed kernel time.
-        modules[module] = {
-            "events": row["events"],
-            "kernel_ms": row["kernel_us"] / 1e3,
-            "span_ms": span / 1e3,
-            "idle_ms": idle_ms,
-            "busy_ms": span / 1e3 - idle_ms,
-            "groups_ms": {k: v / 1e3 for k, v in row["groups"].most_common()},
-            "group_counts": dict(row["group_counts"].most_common()),
-            "top_ops_ms": {k: v / 1e3 for k, v in row["top"].most_common(25)},
-            "top_ops_events": {k: op_counts.get(k, 0) for k, _ in row["top"].most_common(25)},
-            "gap_before_ops_ms": gap_ms,
-        }
-    # The first device events as written, so that a trace whose args name modules otherwise
-    # can still be read (the field names differ between profiler versions).
-    sample = [e for e in events if e.get("ph") == "X" and e.get("pid") in device_pids][:30]
+        by_module[args.get("hlo_module") or args.get("XlaModule") or "?"].append(e)
+    rows = {module: _module_row(module_events) for module, module_events in by_module.items()}
     return {
         "device_pids": sorted(names[p] for p in device_pids),
-        "modules": modules,
-        "sample_device_events": sample,
+        "modules": dict(sorted(rows.items(), key=lambda kv: -kv[1]["kernel_ms"])),
+        # The first device events as written, so that a trace whose args name modules
+        # otherwise can still be read (the field names differ between profiler versions).
+        "sample_device_events": device_events[:30],
     }
 
 
