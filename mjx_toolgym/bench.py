@@ -67,6 +67,7 @@ from mjx_toolgym.env import make_env, random_rollout
 from mjx_toolgym.sac.trainer import (
     UPDATE_ORDERS,
     TrainConfig,
+    epoch_compiler_options,
     eval_keys,
     make_train_config,
     make_train_fns,
@@ -425,7 +426,7 @@ def bench_classic(tool: str, steps: int, procs: int, substeps: int) -> dict[str,
     return {"procs": procs, "steps": procs * steps, **_rates(procs * steps, end - start, substeps)}
 
 
-VARIANT_FIELDS = ("update_order", "learn_gate", "critic_layout")
+VARIANT_FIELDS = ("update_order", "learn_gate", "critic_layout", "cuda_graphs")
 """`TrainConfig` fields that `--train-variant` may change: how the step is built, not what
 it learns."""
 
@@ -544,7 +545,7 @@ def bench_project_sac(
     """
     config = _project_config(tool, settings, overrides)
     fns = make_train_fns(config)
-    epoch_fn = jax.jit(fns.epoch, donate_argnums=0)
+    epoch_fn = jax.jit(fns.epoch, donate_argnums=0, compiler_options=epoch_compiler_options(config))
     state, init_s = _timed(jax.jit(fns.init), jax.random.PRNGKey(config.seed))
     (state, _), first_epoch_s = _timed(epoch_fn, state)
     per_epoch = config.num_envs * config.steps_per_epoch
@@ -615,7 +616,7 @@ def _project_to_threshold(
     start = time.perf_counter()
     config = _project_config(tool, settings, overrides)
     fns = make_train_fns(config)
-    epoch_fn = jax.jit(fns.epoch, donate_argnums=0)
+    epoch_fn = jax.jit(fns.epoch, donate_argnums=0, compiler_options=epoch_compiler_options(config))
     evaluate = jax.jit(fns.evaluate)
     keys = eval_keys(config.eval_episodes)
     state = jax.jit(fns.init)(jax.random.PRNGKey(config.seed))

@@ -232,6 +232,7 @@ RESUMABLE_SETTINGS = frozenset(
         "checkpoint_buffer",
         "time_limit_s",
         "xla_deterministic",
+        "cuda_graphs",
         "devices",
     }
 )
@@ -326,7 +327,12 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
 
     from mjx_toolgym.sac import checkpoint
     from mjx_toolgym.sac.logger import MetricsLogger
-    from mjx_toolgym.sac.trainer import eval_keys, make_train_fns, nonfinite_metrics
+    from mjx_toolgym.sac.trainer import (
+        epoch_compiler_options,
+        eval_keys,
+        make_train_fns,
+        nonfinite_metrics,
+    )
 
     enable_compile_cache()
     check_run_dir(run_dir, config, resume)
@@ -343,7 +349,11 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
     check_memory(config, fns, device, mesh.size)
     shardings = parallel.state_shardings(jax.eval_shape(fns.init, jax.random.PRNGKey(0)), mesh)
     epoch_fn = jax.jit(
-        fns.epoch, in_shardings=(shardings,), out_shardings=(shardings, None), donate_argnums=0
+        fns.epoch,
+        in_shardings=(shardings,),
+        out_shardings=(shardings, None),
+        donate_argnums=0,
+        compiler_options=epoch_compiler_options(config),
     )
     evaluate_fn = jax.jit(fns.evaluate)
     held_out = eval_keys(config.eval_episodes)

@@ -119,6 +119,17 @@ def test_learn_gate_and_critic_layout_reject_unknown_values():
         trainer.make_train_config(learn_gate="if")
     with pytest.raises(ValueError, match="critic_layout='fused'.*stacked, separate"):
         trainer.make_train_config(critic_layout="fused")
+    with pytest.raises(ValueError, match="cuda_graphs='none'.*xla, off, kernels"):
+        trainer.make_train_config(cuda_graphs="none")
+
+
+@pytest.mark.parametrize("cuda_graphs", sorted(trainer.CUDA_GRAPHS))
+def test_every_cuda_graphs_value_is_an_option_xla_accepts(cuda_graphs):
+    # XLA refuses an unknown compile option or a bad value at compile time, on any device;
+    # a CPU ignores the GPU ones, so the same config runs everywhere.
+    options = trainer.epoch_compiler_options(trainer.make_train_config(cuda_graphs=cuda_graphs))
+    double = jax.jit(lambda x: 2.0 * x, compiler_options=options)
+    assert float(double(jnp.float32(1.5))) == 3.0
 
 
 def test_train_is_pure_and_vmaps_over_seeds(tiny):

@@ -33,7 +33,7 @@ from typing import Any
 import jax
 
 from mjx_toolgym import bench
-from mjx_toolgym.sac.trainer import make_train_fns
+from mjx_toolgym.sac.trainer import epoch_compiler_options, make_train_fns
 
 
 def _trace_file(log_dir: Path) -> Path:
@@ -145,7 +145,7 @@ def profile_project(tool: str, settings: dict[str, Any], log_dir: Path) -> dict[
     """One steady epoch of the project's SAC (the bench's default build) under the profiler."""
     config = bench._project_config(tool, settings)
     fns = make_train_fns(config)
-    epoch_fn = jax.jit(fns.epoch, donate_argnums=0)
+    epoch_fn = jax.jit(fns.epoch, donate_argnums=0, compiler_options=epoch_compiler_options(config))
     state = jax.block_until_ready(jax.jit(fns.init)(jax.random.PRNGKey(config.seed)))
     per_epoch = config.num_envs * config.steps_per_epoch
     warm_epochs = max(-(-config.learning_starts // per_epoch), 1) + 1

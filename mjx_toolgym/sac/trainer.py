@@ -27,6 +27,17 @@ UPDATE_ORDERS = ("sequential", "simultaneous")
 """Values of `TrainConfig.update_order`."""
 LEARN_GATES = ("cond", "select")
 """Values of `TrainConfig.learn_gate`."""
+CUDA_GRAPHS = {
+    "xla": {},
+    "off": {"xla_gpu_enable_command_buffer": ""},
+    "kernels": {"xla_gpu_enable_command_buffer": "FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN"},
+}
+"""Values of `TrainConfig.cuda_graphs`: the XLA compile options each gives the epoch.
+
+XLA on a GPU records runs of kernels as CUDA graphs ("command buffers"). "xla" keeps its
+default set, which includes the bodies of `while` loops and conditionals; "kernels" keeps
+the graphs of plain kernels and library calls but none for control flow; "off" records none.
+Other devices ignore these options."""
 LEARNER_FIELDS = (
     "actor_params",
     "critic_params",
@@ -99,6 +110,9 @@ class TrainConfig:
         evaluate, checkpoint and export as at a normal end (CLI only).
       devices: train data-parallel over this many local devices (0: all); num_envs,
         batch_size and buffer_capacity must divide by it (CLI; `train()` runs on one).
+      cuda_graphs: which runs of the epoch's GPU kernels XLA records as CUDA graphs
+        (`CUDA_GRAPHS`); the same computation, launched differently (docs/BENCHMARKS.md
+        times each).
       xla_deterministic: ask XLA for deterministic GPU kernels (bit-identical GPU reruns;
         slower, see docs/RELIABILITY.md; the CPU is deterministic without it) (CLI only).
     """
@@ -126,6 +140,7 @@ class TrainConfig:
     update_order: str = "sequential"
     learn_gate: str = "cond"
     critic_layout: str = "stacked"
+    cuda_graphs: str = "xla"
     hidden: tuple[int, ...] = (256, 256)
     normalize_obs: bool = True
     steps_per_epoch: int = 50
@@ -262,7 +277,14 @@ def make_train_config(**overrides: Any) -> TrainConfig:
             config.critic_layout,
             f"choose one of {', '.join(networks.CRITIC_LAYOUTS)}",
         )
+    if config.cuda_graphs not in CUDA_GRAPHS:
+        _fail("cuda_graphs", config.cuda_graphs, f"choose one of {', '.join(CUDA_GRAPHS)}")
     return config
+
+
+def epoch_compiler_options(config: TrainConfig) -> dict[str, str]:
+    """The XLA compile options of the jitted epoch (`jax.jit(..., compiler_options=...)`)."""
+    return dict(CUDA_GRAPHS[config.cuda_graphs])
 
 
 @flax.struct.dataclass
