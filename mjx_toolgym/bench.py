@@ -42,6 +42,7 @@ per env step, network sizes, learning rate, discount):
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import importlib
 import json
@@ -535,13 +536,34 @@ def _timed(fn: Callable, *args: Any) -> tuple[Any, float]:
     return out, time.perf_counter() - start
 
 
-def bench_project_sac(
+@dataclasses.dataclass(frozen=True)
+class WarmProjectSac:
+    """The project's SAC past its compile and its buffer warm-up, ready for timed epochs.
+
+    Attributes:
+      config: the build's `TrainConfig`.
+      epoch_fn: the jitted epoch, its state donated (call it as `state, metrics = ...`).
+      state: the state after the warm-up; the next epoch does all its gradient steps.
+      init_s: seconds of the jitted init (its compile included).
+      first_epoch_s: seconds of the first epoch (its compile included).
+      fill_epochs: untimed epochs run after the first to reach `learning_starts`.
+    """
+
+    config: TrainConfig
+    epoch_fn: Callable
+    state: Any
+    init_s: float
+    first_epoch_s: float
+    fill_epochs: int
+
+
+def warm_project_sac(
     tool: str, settings: dict[str, Any], overrides: dict[str, str] | None = None
-) -> dict[str, Any]:
-    """Times the project's SAC epochs: compile (first minus steady call) and steady rates.
+) -> WarmProjectSac:
+    """Builds the project's SAC as the bench times it and runs it up to the first timed epoch.
 
     After the first epoch, untimed epochs run until the buffer holds `learning_starts`
-    transitions, so every timed epoch does all its gradient steps.
+    transitions, so every later epoch does all its gradient steps.
     """
     config = _project_config(tool, settings, overrides)
     fns = make_train_fns(config)
@@ -552,17 +574,27 @@ def bench_project_sac(
     fill_epochs = max(-(-config.learning_starts // per_epoch) - 1, 0)
     for _ in range(fill_epochs):
         state, _ = jax.block_until_ready(epoch_fn(state))
+    return WarmProjectSac(config, epoch_fn, state, init_s, first_epoch_s, fill_epochs)
+
+
+def bench_project_sac(
+    tool: str, settings: dict[str, Any], overrides: dict[str, str] | None = None
+) -> dict[str, Any]:
+    """Times the project's SAC epochs: compile (first minus steady call) and steady rates."""
+    warm = warm_project_sac(tool, settings, overrides)
+    config, epoch_fn, state = warm.config, warm.epoch_fn, warm.state
     times = []
     for _ in range(settings["timed_epochs"]):
         (state, _), seconds = _timed(epoch_fn, state)
         times.append(seconds)
     epoch_s = statistics.median(times)
+    per_epoch = config.num_envs * config.steps_per_epoch
     return {
-        "init_s": init_s,
-        "first_epoch_s": first_epoch_s,
+        "init_s": warm.init_s,
+        "first_epoch_s": warm.first_epoch_s,
         "epoch_s": epoch_s,
-        "epoch_compile_s": max(first_epoch_s - epoch_s, 0.0),
-        "fill_epochs": fill_epochs,
+        "epoch_compile_s": max(warm.first_epoch_s - epoch_s, 0.0),
+        "fill_epochs": warm.fill_epochs,
         "env_steps_per_epoch": per_epoch,
         "grad_steps_per_epoch": config.steps_per_epoch * config.grad_steps_per_env_step,
         "env_steps_per_s": per_epoch / epoch_s,

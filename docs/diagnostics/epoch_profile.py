@@ -4,14 +4,15 @@
     python docs/diagnostics/epoch_profile.py --out DIR --reread TRACE [TRACE ...]
 
 Takes the bench's training settings (`python -m mjx_toolgym.bench --train ...` flags, parsed
-by the bench itself so the builds are the ones it times), runs each trainer past its compile
-and its buffer warm-up, then records one steady training epoch under `jax.profiler` with a
-Perfetto trace, and sums the trace's device events per XLA module: kernel count, summed
-kernel time, and the span from the module's first kernel to its last. The span less the
-time some kernel was running is time the device sat idle inside the epoch (launch gaps,
-host round trips). The kernel time splits into named groups (GEMMs, fusions, copies, ...),
-and the idle time by the op whose kernels ended each idle stretch. `--reread` summarizes
-saved traces again (each trainer's trace is copied to DIR/NAME_trace.json.gz). A diagnostic
+by the bench itself so the builds are the ones it times; each `--train-variant` adds one
+more build of the project's SAC), runs each trainer past its compile and its buffer warm-up,
+then records one steady training epoch under `jax.profiler` with a Perfetto trace, and sums
+the trace's device events per XLA module: kernel count, summed kernel time, and the span
+from the module's first kernel to its last. The span less the time some kernel was running
+is time the device sat idle inside the epoch (launch gaps, host round trips). The kernel
+time splits into named groups (GEMMs, fusions, copies, ...), and the idle time by the op
+whose kernels ended each idle stretch. `--reread` summarizes saved traces again (each
+trainer's trace is copied to DIR/NAME_trace.json.gz). A diagnostic
 for docs/BENCHMARKS.md, not part of the product.
 
 brax's epoch is caught from its progress callback: the trace starts at the eval after
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import collections
+import functools
 import gzip
 import json
 import sys
@@ -33,7 +35,6 @@ from typing import Any
 import jax
 
 from mjx_toolgym import bench
-from mjx_toolgym.sac.trainer import epoch_compiler_options, make_train_fns
 
 
 def _trace_file(log_dir: Path) -> Path:
@@ -141,22 +142,19 @@ def summarize_trace(path: Path) -> dict[str, Any]:
     }
 
 
-def profile_project(tool: str, settings: dict[str, Any], log_dir: Path) -> dict[str, Any]:
-    """One steady epoch of the project's SAC (the bench's default build) under the profiler."""
-    config = bench._project_config(tool, settings)
-    fns = make_train_fns(config)
-    epoch_fn = jax.jit(fns.epoch, donate_argnums=0, compiler_options=epoch_compiler_options(config))
-    state = jax.block_until_ready(jax.jit(fns.init)(jax.random.PRNGKey(config.seed)))
-    per_epoch = config.num_envs * config.steps_per_epoch
-    warm_epochs = max(-(-config.learning_starts // per_epoch), 1) + 1
-    for _ in range(warm_epochs):
-        state, _ = jax.block_until_ready(epoch_fn(state))
+def profile_project(
+    tool: str, settings: dict[str, Any], log_dir: Path, overrides: dict[str, str] | None = None
+) -> dict[str, Any]:
+    """One steady epoch of one build of the project's SAC, as the bench builds it, profiled."""
+    warm = bench.warm_project_sac(tool, settings, overrides)
+    # One more untimed epoch, so the profiled one follows a steady one.
+    state, _ = jax.block_until_ready(warm.epoch_fn(warm.state))
     jax.profiler.start_trace(str(log_dir), create_perfetto_trace=True)
     start = time.perf_counter()
-    state, _ = jax.block_until_ready(epoch_fn(state))
+    state, _ = jax.block_until_ready(warm.epoch_fn(state))
     wall_s = time.perf_counter() - start
     jax.profiler.stop_trace()
-    return {"epoch_wall_s": wall_s, "warm_epochs": warm_epochs}
+    return {"epoch_wall_s": wall_s, "warm_epochs": warm.fill_epochs + 2}
 
 
 def profile_brax(tool: str, settings: dict[str, Any], log_dir: Path) -> dict[str, Any]:
@@ -212,8 +210,17 @@ def main(argv: list[str] | None = None) -> None:
         "settings": settings,
         "command": " ".join(["python docs/diagnostics/epoch_profile.py", *sys.argv[1:]]),
     }
-    for name, fn in (("project", profile_project), ("brax", profile_brax)):
-        if own.only not in (None, name):
+    runs = [
+        (
+            bench.project_key(overrides),
+            "project",
+            functools.partial(profile_project, overrides=overrides),
+        )
+        for overrides in settings["variants"]
+    ]
+    runs.append(("brax", "brax", profile_brax))
+    for name, trainer, fn in runs:
+        if own.only not in (None, trainer):
             continue
         log_dir = own.out / f"trace_{name}"
         timing = fn(args.tool, settings, log_dir)
