@@ -117,6 +117,9 @@ def test_variants_are_the_default_then_each_named_build_once():
     same = settings("--train-variant", "learn_gate=cond,critic_layout=separate")
     assert same["variants"] == [{}, {"critic_layout": "separate"}]
     assert settings("--train-variant", "learn_gate=cond")["variants"] == [{}]
+    graphs = settings("--train-variant", "cuda_graphs=off", "--train-variant", "cuda_graphs=xla")
+    assert graphs["variants"] == [{}, {"cuda_graphs": "off"}]
+    assert bench.project_key(graphs["variants"][1]) == "project_off"
     only = settings("--train-update-order", "simultaneous")
     assert only["variants"] == [{"update_order": "simultaneous"}]
 
@@ -127,6 +130,7 @@ def test_variants_are_the_default_then_each_named_build_once():
         ("learn_gate=if", "learn_gate='if'"),
         ("seed=3", "FIELD one of update_order, learn_gate, critic_layout"),
         ("learn_gate", "FIELD=VALUE"),
+        ("cuda_graphs=on", "cuda_graphs='on'"),
     ],
 )
 def test_a_bad_variant_exits_2_naming_it(variant, capsys, message):
