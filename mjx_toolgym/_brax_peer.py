@@ -181,7 +181,8 @@ def run_brax_sac(
     Returns:
       `total_s` (wall time of the run), `first_eval_s` (to the initial eval: env, networks,
       eval compiled), `first_train_eval_s` (to the eval after the first epoch), `prefill_s`,
-      `first_epoch_s`, `epoch_s` (steady, per epoch), `epoch_compile_s`, `env_steps`,
+      `first_epoch_s`, `epoch_s` (steady, per epoch), `epoch_times_s` (each steady epoch),
+      `epoch_compile_s`, `env_steps`,
       `env_steps_per_epoch`, `env_steps_per_s`, `grad_steps_per_s` (NaN without two training
       epochs), `final_eval_reward`, `final_eval_success`, `threshold_s` (None if not met or
       not asked), `stopped` ("done", "time", "threshold") and `evals` (one row per eval:
@@ -279,6 +280,7 @@ def _summarize(
         "prefill_s": nan,
         "first_epoch_s": nan,
         "epoch_s": nan,
+        "epoch_times_s": [],
         "epoch_compile_s": nan,
         "env_steps": records[-1]["env_steps"] if records else 0,
         "env_steps_per_epoch": nan,
@@ -304,6 +306,8 @@ def _summarize(
             prefill_s=first["train_walltime"] - first_epoch_s,
             first_epoch_s=first_epoch_s,
             epoch_s=epoch_s,
+            # Each timed epoch's own time, from brax's per-epoch rate.
+            epoch_times_s=[per_epoch / r["train_sps"] for r in trained[1:]],
             epoch_compile_s=max(first_epoch_s - epoch_s, 0.0),
             env_steps_per_epoch=per_epoch,
             env_steps_per_s=env_rate,

@@ -593,6 +593,7 @@ def bench_project_sac(
         "init_s": warm.init_s,
         "first_epoch_s": warm.first_epoch_s,
         "epoch_s": epoch_s,
+        "epoch_times_s": times,
         "epoch_compile_s": max(warm.first_epoch_s - epoch_s, 0.0),
         "fill_epochs": warm.fill_epochs,
         "env_steps_per_epoch": per_epoch,

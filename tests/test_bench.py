@@ -73,6 +73,7 @@ def test_small_run_writes_env_and_both_trainers(tmp_path, monkeypatch):
         for key in ("first_epoch_s", "epoch_s", "env_steps_per_s", "grad_steps_per_s"):
             assert part[key] > 0, (name, key)
         assert part["epoch_compile_s"] >= 0
+        assert len(part["epoch_times_s"]) == train["settings"]["timed_epochs"], name
         assert part["env_steps_per_epoch"] == 4 * 20
     assert train["brax"]["first_eval_s"] > 0
     assert "time_to_threshold" not in train
