@@ -11,9 +11,10 @@ the trace's device events per XLA module: kernel count, summed kernel time, and 
 from the module's first kernel to its last. The span less the time some kernel was running
 is time the device sat idle inside the epoch (launch gaps, host round trips). The kernel
 time splits into named groups (GEMMs, fusions, copies, ...), and the idle time by the op
-whose kernels ended each idle stretch. `--reread` summarizes saved traces again (each
-trainer's trace is copied to DIR/NAME_trace.json.gz). A diagnostic
-for docs/BENCHMARKS.md, not part of the product.
+whose kernels ended each idle stretch; the host thread's events inside each module
+(while iterations, CUDA graph launches, thunks) are summed by name too. `--reread`
+summarizes saved traces again (each trainer's trace is copied to DIR/NAME_trace.json.gz). A
+diagnostic for docs/BENCHMARKS.md, not part of the product.
 
 brax's epoch is caught from its progress callback: the trace starts at the eval after
 training epoch 1 and stops at the one after epoch 2, so it holds one epoch and one eval,
@@ -107,6 +108,47 @@ def _module_row(module_events: list[dict[str, Any]]) -> dict[str, Any]:
     }
 
 
+HOST_MODULE_SUFFIX = ":XLA GPU module"
+"""The host event that spans one execution of an XLA module (named `MODULE:XLA GPU module`)."""
+
+
+def _host_rows(events: list[dict[str, Any]], host_pids: set[int]) -> dict[str, dict[str, Any]]:
+    """Per XLA module: the host thread's events inside its executions, summed by name.
+
+    The host side shows how the module ran: each `while` and its `[iter=N]`, each CUDA graph
+    launch (`cuGraphLaunch`), each thunk launched on its own. Durations are inclusive (a
+    nested event counts in its parents too), so they say where the host waited or worked,
+    not a partition of its time.
+    """
+    by_thread: dict[tuple, list[dict[str, Any]]] = collections.defaultdict(list)
+    for e in events:
+        if e.get("ph") == "X" and e.get("pid") in host_pids:
+            by_thread[(e["pid"], e.get("tid"))].append(e)
+    rows: dict[str, dict[str, Any]] = {}
+    for thread_events in by_thread.values():
+        thread_events.sort(key=lambda e: (float(e["ts"]), -float(e.get("dur", 0.0))))
+        for i, outer in enumerate(thread_events):
+            if not outer.get("name", "").endswith(HOST_MODULE_SUFFIX):
+                continue
+            module = outer["name"][: -len(HOST_MODULE_SUFFIX)]
+            end = float(outer["ts"]) + float(outer.get("dur", 0.0))
+            row = rows.setdefault(module, {"executions": 0, "host_ms": 0.0, "_us": {}, "_n": {}})
+            row["executions"] += 1
+            row["host_ms"] += float(outer.get("dur", 0.0)) / 1e3
+            for inner in thread_events[i + 1 :]:
+                if float(inner["ts"]) > end:
+                    break
+                name = inner.get("name", "")
+                row["_us"][name] = row["_us"].get(name, 0.0) + float(inner.get("dur", 0.0))
+                row["_n"][name] = row["_n"].get(name, 0) + 1
+    for row in rows.values():
+        top = collections.Counter(row.pop("_us")).most_common(30)
+        counts = row.pop("_n")
+        row["top_host_events_ms"] = {name: us / 1e3 for name, us in top}
+        row["top_host_events_count"] = {name: counts[name] for name, _ in top}
+    return rows
+
+
 def summarize_trace(path: Path) -> dict[str, Any]:
     """Per XLA module: device events, kernel time, span, idle time and where it lies.
 
@@ -114,8 +156,9 @@ def summarize_trace(path: Path) -> dict[str, Any]:
       path: a Perfetto (Chrome trace event) JSON, gzipped, as `jax.profiler` writes it.
 
     Returns:
-      {"device_pids": [...], "modules": {module: {...}}, "sample_device_events": [...]},
-      modules sorted by kernel time.
+      {"device_pids": [...], "modules": {module: {...}}, "host": {module: {...}},
+      "sample_device_events": [...]}, modules sorted by kernel time; "host" sums the host
+      thread's events inside each module's executions (`_host_rows`).
     """
     with gzip.open(path, "rt") as f:
         trace = json.load(f)
@@ -133,9 +176,11 @@ def summarize_trace(path: Path) -> dict[str, Any]:
         args = e.get("args", {})
         by_module[args.get("hlo_module") or args.get("XlaModule") or "?"].append(e)
     rows = {module: _module_row(module_events) for module, module_events in by_module.items()}
+    host_pids = {pid for pid, name in names.items() if "host" in name.lower()}
     return {
         "device_pids": sorted(names[p] for p in device_pids),
         "modules": dict(sorted(rows.items(), key=lambda kv: -kv[1]["kernel_ms"])),
+        "host": _host_rows(events, host_pids),
         # The first device events as written, so that a trace whose args name modules
         # otherwise can still be read (the field names differ between profiler versions).
         "sample_device_events": device_events[:30],
