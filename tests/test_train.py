@@ -123,6 +123,16 @@ def test_learn_gate_and_critic_layout_reject_unknown_values():
         trainer.make_train_config(cuda_graphs="none")
 
 
+def test_a_resumed_run_may_change_its_cuda_graphs_not_its_learn_gate():
+    from mjx_toolgym.train import config_record, first_changed_setting
+
+    saved = config_record(trainer.make_train_config())
+    # The same computation, launched differently: a resume may switch it.
+    assert first_changed_setting(saved, trainer.make_train_config(cuda_graphs="off")) is None
+    changed = first_changed_setting(saved, trainer.make_train_config(learn_gate="select"))
+    assert changed == ("learn_gate", "select", "cond")
+
+
 @pytest.mark.parametrize("cuda_graphs", sorted(trainer.CUDA_GRAPHS))
 def test_every_cuda_graphs_value_is_an_option_xla_accepts(cuda_graphs):
     # XLA refuses an unknown compile option or a bad value at compile time, on any device;
