@@ -51,9 +51,6 @@ def test_small_run_writes_env_and_both_trainers(tmp_path, monkeypatch):
     # Same settings as tests/test_brax_peer.py's brax run: they share compiles (conftest cache).
     monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", jax.config.jax_compilation_cache_dir)
     argv = ["--num-envs", "2", "--steps", "3", "--classic-steps", "50", "--repeats", "1"]
-    # One build beside the default with every structural knob changed: each build is a compile.
-    variant = "update_order=simultaneous,learn_gate=select,critic_layout=separate"
-    argv += ["--train-variant", variant]
     assert bench.main([*argv, *TRAIN_ARGV, "--out", str(tmp_path)]) == 0
     result = json.loads((tmp_path / "bench_normal_wrench_jax.json").read_text())
     assert {"mjx", "classic"} <= set(result) and "brax" in result["versions"]
@@ -67,20 +64,43 @@ def test_small_run_writes_env_and_both_trainers(tmp_path, monkeypatch):
     assert result["complete"] is True
     train = result["train"]
     assert train["settings"]["num_envs"] == 4 and train["settings"]["hidden"] == [32, 32]
-    variant = "project_simultaneous_select_separate"
-    for name in ("project", variant, "brax"):
+    _check_trainer_rows(train, ("project", "brax"))
+    assert train["brax"]["first_eval_s"] > 0
+    assert "time_to_threshold" not in train
+    table = (tmp_path / "bench_normal_wrench_jax.md").read_text()
+    assert "| project SAC |" in table and "| brax SAC |" in table
+    assert "| MJX env (auto-reset) | 2 |" in table
+
+
+def _check_trainer_rows(train, names):
+    for name in names:
         part = train[name]
         for key in ("first_epoch_s", "epoch_s", "env_steps_per_s", "grad_steps_per_s"):
             assert part[key] > 0, (name, key)
         assert part["epoch_compile_s"] >= 0
         assert len(part["epoch_times_s"]) == train["settings"]["timed_epochs"], name
         assert part["env_steps_per_epoch"] == 4 * 20
-    assert train["brax"]["first_eval_s"] > 0
-    assert "time_to_threshold" not in train
+
+
+@pytest.mark.slow
+def test_a_variant_build_is_timed_beside_the_default(tmp_path, monkeypatch):
+    # Slow: the variant is one more compile of the whole epoch (about a minute on 2 cores);
+    # the default build, brax and the env part come from the cache of the test above.
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", jax.config.jax_compilation_cache_dir)
+    argv = ["--num-envs", "2", "--steps", "3", "--classic-steps", "50", "--repeats", "1"]
+    # One build beside the default with every structural knob changed: each build is a compile.
+    variant = "update_order=simultaneous,learn_gate=select,critic_layout=separate"
+    argv += ["--train-variant", variant]
+    assert bench.main([*argv, *TRAIN_ARGV, "--out", str(tmp_path)]) == 0
+    train = json.loads((tmp_path / "bench_normal_wrench_jax.json").read_text())["train"]
+    key = "project_simultaneous_select_separate"
+    assert train["settings"]["variants"] == [
+        {},
+        {"update_order": "simultaneous", "learn_gate": "select", "critic_layout": "separate"},
+    ]
+    _check_trainer_rows(train, ("project", key, "brax"))
     table = (tmp_path / "bench_normal_wrench_jax.md").read_text()
-    assert "| project SAC |" in table and "| brax SAC |" in table
     assert "| project SAC (simultaneous_select_separate) |" in table
-    assert "| MJX env (auto-reset) | 2 |" in table
 
 
 def test_a_run_stopped_midway_keeps_what_it_measured(tmp_path, monkeypatch):
