@@ -536,6 +536,17 @@ def _timed(fn: Callable, *args: Any) -> tuple[Any, float]:
     return out, time.perf_counter() - start
 
 
+def _project_build(
+    tool: str, settings: dict[str, Any], overrides: dict[str, str] | None
+) -> tuple[TrainConfig, Any, Callable]:
+    """One build of the project's SAC: its config, its functions, and its epoch jitted as the
+    CLI runs it (state donated, the config's compile options)."""
+    config = _project_config(tool, settings, overrides)
+    fns = make_train_fns(config)
+    epoch_fn = jax.jit(fns.epoch, donate_argnums=0, compiler_options=epoch_compiler_options(config))
+    return config, fns, epoch_fn
+
+
 @dataclasses.dataclass(frozen=True)
 class WarmProjectSac:
     """The project's SAC past its compile and its buffer warm-up, ready for timed epochs.
@@ -565,9 +576,7 @@ def warm_project_sac(
     After the first epoch, untimed epochs run until the buffer holds `learning_starts`
     transitions, so every later epoch does all its gradient steps.
     """
-    config = _project_config(tool, settings, overrides)
-    fns = make_train_fns(config)
-    epoch_fn = jax.jit(fns.epoch, donate_argnums=0, compiler_options=epoch_compiler_options(config))
+    config, fns, epoch_fn = _project_build(tool, settings, overrides)
     state, init_s = _timed(jax.jit(fns.init), jax.random.PRNGKey(config.seed))
     (state, _), first_epoch_s = _timed(epoch_fn, state)
     per_epoch = config.num_envs * config.steps_per_epoch
@@ -647,9 +656,7 @@ def _project_to_threshold(
     overrides: dict[str, str] | None = None,
 ) -> dict[str, Any]:
     start = time.perf_counter()
-    config = _project_config(tool, settings, overrides)
-    fns = make_train_fns(config)
-    epoch_fn = jax.jit(fns.epoch, donate_argnums=0, compiler_options=epoch_compiler_options(config))
+    config, fns, epoch_fn = _project_build(tool, settings, overrides)
     evaluate = jax.jit(fns.evaluate)
     keys = eval_keys(config.eval_episodes)
     state = jax.jit(fns.init)(jax.random.PRNGKey(config.seed))

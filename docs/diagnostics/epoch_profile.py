@@ -124,7 +124,10 @@ def _host_rows(events: list[dict[str, Any]], host_pids: set[int]) -> dict[str, d
     for e in events:
         if e.get("ph") == "X" and e.get("pid") in host_pids:
             by_thread[(e["pid"], e.get("tid"))].append(e)
-    rows: dict[str, dict[str, Any]] = {}
+    executions: collections.Counter = collections.Counter()
+    host_ms: collections.Counter = collections.Counter()
+    inner_us: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
+    inner_n: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
     for thread_events in by_thread.values():
         thread_events.sort(key=lambda e: (float(e["ts"]), -float(e.get("dur", 0.0))))
         for i, outer in enumerate(thread_events):
@@ -132,20 +135,22 @@ def _host_rows(events: list[dict[str, Any]], host_pids: set[int]) -> dict[str, d
                 continue
             module = outer["name"][: -len(HOST_MODULE_SUFFIX)]
             end = float(outer["ts"]) + float(outer.get("dur", 0.0))
-            row = rows.setdefault(module, {"executions": 0, "host_ms": 0.0, "_us": {}, "_n": {}})
-            row["executions"] += 1
-            row["host_ms"] += float(outer.get("dur", 0.0)) / 1e3
+            executions[module] += 1
+            host_ms[module] += float(outer.get("dur", 0.0)) / 1e3
             for inner in thread_events[i + 1 :]:
                 if float(inner["ts"]) > end:
                     break
-                name = inner.get("name", "")
-                row["_us"][name] = row["_us"].get(name, 0.0) + float(inner.get("dur", 0.0))
-                row["_n"][name] = row["_n"].get(name, 0) + 1
-    for row in rows.values():
-        top = collections.Counter(row.pop("_us")).most_common(30)
-        counts = row.pop("_n")
-        row["top_host_events_ms"] = {name: us / 1e3 for name, us in top}
-        row["top_host_events_count"] = {name: counts[name] for name, _ in top}
+                inner_us[module][inner.get("name", "")] += float(inner.get("dur", 0.0))
+                inner_n[module][inner.get("name", "")] += 1
+    rows: dict[str, dict[str, Any]] = {}
+    for module, count in executions.items():
+        top = inner_us[module].most_common(30)
+        rows[module] = {
+            "executions": count,
+            "host_ms": host_ms[module],
+            "top_host_events_ms": {name: us / 1e3 for name, us in top},
+            "top_host_events_count": {name: inner_n[module][name] for name, _ in top},
+        }
     return rows
 
 
@@ -168,15 +173,14 @@ def summarize_trace(path: Path) -> dict[str, Any]:
         for e in events
         if e.get("ph") == "M" and e.get("name") == "process_name"
     }
-    device_pids = {pid for pid, name in names.items() if "device:" in name.lower()}
-    device_pids -= {pid for pid, name in names.items() if "host" in name.lower()}
+    host_pids = {pid for pid, name in names.items() if "host" in name.lower()}
+    device_pids = {pid for pid, name in names.items() if "device:" in name.lower()} - host_pids
     device_events = [e for e in events if e.get("ph") == "X" and e.get("pid") in device_pids]
     by_module: dict[str, list[dict[str, Any]]] = collections.defaultdict(list)
     for e in sorted(device_events, key=lambda e: float(e["ts"])):
         args = e.get("args", {})
         by_module[args.get("hlo_module") or args.get("XlaModule") or "?"].append(e)
     rows = {module: _module_row(module_events) for module, module_events in by_module.items()}
-    host_pids = {pid for pid, name in names.items() if "host" in name.lower()}
     return {
         "device_pids": sorted(names[p] for p in device_pids),
         "modules": dict(sorted(rows.items(), key=lambda kv: -kv[1]["kernel_ms"])),

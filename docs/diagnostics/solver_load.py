@@ -39,7 +39,7 @@ def _policies(env) -> dict[str, Any]:
     rng = np.random.default_rng(1)
     expert = make_expert(env.tool_spec, env.config, env.tooltip_offset, use_anchor=True)
     return {
-        "random": lambda obs: rng.uniform(-1.0, 1.0, 4),
+        "random": lambda obs: rng.uniform(-1.0, 1.0, env.action_space.shape),
         "pc": make_baseline("pc", env.tool),
         "expert": expert,
     }
@@ -107,11 +107,9 @@ def main(argv: list[str] | None = None) -> None:
     shown = sys.argv[1:] if argv is None else argv
     result["command"] = " ".join(["python docs/diagnostics/solver_load.py", *shown])
     text = json.dumps(result, indent=2) + "\n"
-    if args.out is None:
-        print(text, end="")
-    else:
+    if args.out is not None:
         args.out.write_text(text)
-        print(text, end="")
+    print(text, end="")
 
 
 if __name__ == "__main__":
