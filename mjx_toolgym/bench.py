@@ -68,8 +68,8 @@ from mjx_toolgym.env import make_env, random_rollout
 from mjx_toolgym.sac.trainer import (
     UPDATE_ORDERS,
     TrainConfig,
-    epoch_compiler_options,
     eval_keys,
+    jit_epoch,
     make_train_config,
     make_train_fns,
 )
@@ -543,7 +543,7 @@ def _project_build(
     CLI runs it (state donated, the config's compile options)."""
     config = _project_config(tool, settings, overrides)
     fns = make_train_fns(config)
-    epoch_fn = jax.jit(fns.epoch, donate_argnums=0, compiler_options=epoch_compiler_options(config))
+    epoch_fn = jit_epoch(fns, config)
     return config, fns, epoch_fn
 
 

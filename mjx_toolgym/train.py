@@ -328,8 +328,8 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
     from mjx_toolgym.sac import checkpoint
     from mjx_toolgym.sac.logger import MetricsLogger
     from mjx_toolgym.sac.trainer import (
-        epoch_compiler_options,
         eval_keys,
+        jit_epoch,
         make_train_fns,
         nonfinite_metrics,
     )
@@ -348,13 +348,7 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
     fns = make_train_fns(config, mesh)
     check_memory(config, fns, device, mesh.size)
     shardings = parallel.state_shardings(jax.eval_shape(fns.init, jax.random.PRNGKey(0)), mesh)
-    epoch_fn = jax.jit(
-        fns.epoch,
-        in_shardings=(shardings,),
-        out_shardings=(shardings, None),
-        donate_argnums=0,
-        compiler_options=epoch_compiler_options(config),
-    )
+    epoch_fn = jit_epoch(fns, config, shardings)
     evaluate_fn = jax.jit(fns.evaluate)
     held_out = eval_keys(config.eval_episodes)
     manager = checkpoint.CheckpointManager(run_dir / "checkpoints")

@@ -79,11 +79,14 @@ def test_epoch_compiles_once(tiny):
         traces.append(1)
         return fns.epoch(state)
 
-    epoch = jax.jit(counted, donate_argnums=0)
+    epoch = trainer.jit_epoch(fns.replace(epoch=counted), config)
     state = jax.jit(fns.init)(jax.random.PRNGKey(0))
+    first = state
     for _ in range(3):
         state, metrics = epoch(state)
     assert len(traces) == 1
+    # The state is donated: its buffers (the replay buffer above all) are reused, not copied.
+    assert first.replay.rows.is_deleted()
     assert int(state.env_steps) == 3 * config.num_envs * config.steps_per_epoch
     assert int(state.grad_steps) > 0  # learning started after the 20 warm-up transitions
     assert all(bool(jnp.isfinite(v)) for v in metrics.values())

@@ -37,7 +37,7 @@ def hlo_counts(gate: str, capacity: int) -> dict[str, object]:
     )
     fns = trainer.make_train_fns(config)
     state = jax.jit(fns.init)(jax.random.PRNGKey(0))
-    text = jax.jit(fns.epoch, donate_argnums=0).lower(state).compile().as_text()
+    text = trainer.jit_epoch(fns, config).lower(state).compile().as_text()
     shape = f"f32[{capacity},{state.replay.rows.shape[1]}]"
     buffer_copy = re.compile(r"= " + re.escape(shape) + r"(\{[^}]*\})? copy\(")
     lines = text.splitlines()

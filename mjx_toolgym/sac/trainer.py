@@ -287,6 +287,31 @@ def epoch_compiler_options(config: TrainConfig) -> dict[str, str]:
     return dict(CUDA_GRAPHS[config.cuda_graphs])
 
 
+def jit_epoch(fns: TrainFns, config: TrainConfig, shardings: Any = None) -> Callable:
+    """The epoch as every runner jits it: the state donated, the config's compile options.
+
+    Args:
+      fns: `make_train_fns(config)`.
+      config: the run's settings (`cuda_graphs`).
+      shardings: the train state's shardings (`parallel.state_shardings`) to pin the state
+        to on the way in and out; None leaves placement to JAX (one device).
+
+    Returns:
+      `epoch_fn(state) -> (state, metrics)`; the state passed in is consumed.
+    """
+    placement = (
+        {}
+        if shardings is None
+        else {
+            "in_shardings": (shardings,),
+            "out_shardings": (shardings, None),
+        }
+    )
+    return jax.jit(
+        fns.epoch, donate_argnums=0, compiler_options=epoch_compiler_options(config), **placement
+    )
+
+
 @flax.struct.dataclass
 class TrainState:
     """Everything that changes during training; a plain pytree (jit, vmap and orbax see it)."""
