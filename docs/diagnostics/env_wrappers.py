@@ -1,0 +1,141 @@
+"""Is the project's auto-reset env slower than the env as brax's SAC wraps it? Time both.
+
+    python docs/diagnostics/env_wrappers.py [--tool T] [--num-envs N] [--steps S]
+        [--repeats R] [--out FILE]
+
+The two trainers of the bench step the same `ToolEnv` but reset it differently:
+
+- `project`: `make_env(tool)`, the `AutoResetEnv` that training uses; every reset draws a
+  new episode (screw pose, start pose, tooltip noise) from the env's own key, so each step
+  samples a candidate episode for every env and keeps it where an episode ended;
+- `brax`: `make_env(tool, auto_reset=False, episode_length=NO_TIME_LIMIT)` wrapped by
+  `brax.envs.wrappers.training.wrap` (vmap, `EpisodeWrapper`, `AutoResetWrapper`), as
+  `brax.training.agents.sac.train` wraps it; a reset restores the env's cached first state;
+- `no_reset`: the bare `ToolEnv`, vmapped, whose ended episodes are never restarted (the
+  physics goes on): the env with no reset work at all, a floor for both.
+
+Each is a jitted `lax.scan` of `--steps` control steps with uniform random actions that
+returns only the rewards and each step's solver iterations (the last substep's, per env;
+their mean and the mean over steps of the batch's largest are reported, as the physics
+load each rollout met). The three alternate within each
+repeat, so a drifting load skews all alike; medians are reported with each one's ratio to
+`brax`. A diagnostic for docs/BENCHMARKS.md, not part of the product.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+from brax.envs.wrappers import training as brax_training
+
+from mjx_toolgym import _brax_peer
+from mjx_toolgym.bench import compile_and_warm, environment_info, time_call
+from mjx_toolgym.env import make_env
+from mjx_toolgym.tasks import TOOLS
+
+
+def _per_step(state) -> dict[str, jax.Array]:
+    """What a rollout keeps of each step: the rewards and the last substep's solver
+    iterations per env (the `vmap`-ed solver loop runs as long as its batch's largest)."""
+    return {"reward": state.reward, "solver_niter": state.pipeline_state._impl.solver_niter}
+
+
+def vmapped_rollout(env, num_envs: int, steps: int):
+    """`steps` random-action control steps of `vmap(env)`; returns `_per_step` of each."""
+
+    def run(key):
+        reset_key, action_key = jax.random.split(key)
+        state = jax.vmap(env.reset)(jax.random.split(reset_key, num_envs))
+
+        def body(state, key):
+            action = jax.random.uniform(key, (num_envs, env.action_size), minval=-1, maxval=1)
+            state = jax.vmap(env.step)(state, action)
+            return state, _per_step(state)
+
+        return jax.lax.scan(body, state, jax.random.split(action_key, steps))[1]
+
+    return run
+
+
+def brax_rollout(tool: str, num_envs: int, steps: int, episode_length: int):
+    """The same rollout of the env as brax's SAC wraps it (batched by brax's VmapWrapper)."""
+    inner = make_env(tool, auto_reset=False, episode_length=_brax_peer.NO_TIME_LIMIT)
+    env = brax_training.wrap(inner, episode_length=episode_length, action_repeat=1)
+
+    def run(key):
+        reset_key, action_key = jax.random.split(key)
+        state = env.reset(jax.random.split(reset_key, num_envs))
+
+        def body(state, key):
+            action = jax.random.uniform(key, (num_envs, env.action_size), minval=-1, maxval=1)
+            state = env.step(state, action)
+            return state, _per_step(state)
+
+        return jax.lax.scan(body, state, jax.random.split(action_key, steps))[1]
+
+    return run
+
+
+def time_wrappers(tool: str, num_envs: int, steps: int, repeats: int) -> dict[str, Any]:
+    """Compiles the three rollouts, then times them alternately; medians and ratios."""
+    project_env = make_env(tool)
+    episode_length = project_env.unwrapped.config.episode_length
+    makers = {
+        "project": vmapped_rollout(project_env, num_envs, steps),
+        "brax": brax_rollout(tool, num_envs, steps, episode_length),
+        "no_reset": vmapped_rollout(make_env(tool, auto_reset=False), num_envs, steps),
+    }
+    compiled = {name: compile_and_warm(fn) for name, fn in makers.items()}
+    solver = {}
+    for name, (fn, _) in compiled.items():
+        niter = np.asarray(fn(jax.random.PRNGKey(0))["solver_niter"], np.float64)
+        solver[name] = {"mean": float(niter.mean()), "batch_max": float(niter.max(axis=1).mean())}
+    times: dict[str, list[float]] = {name: [] for name in compiled}
+    for _ in range(repeats):
+        for name, (fn, _) in compiled.items():
+            times[name].append(time_call(fn))
+    rows = {}
+    for name, (_, compile_s) in compiled.items():
+        seconds = statistics.median(times[name])
+        rows[name] = {
+            "compile_s": compile_s,
+            "seconds": seconds,
+            "times_s": times[name],
+            "ms_per_control_step": 1e3 * seconds / steps,
+            "env_steps_per_s": num_envs * steps / seconds,
+            "solver_iterations": solver[name],
+        }
+    for row in rows.values():
+        row["time_over_brax"] = row["seconds"] / rows["brax"]["seconds"]
+    return {"tool": tool, "num_envs": num_envs, "steps": steps, "repeats": repeats, **rows}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tool", choices=TOOLS, default="normal_wrench")
+    parser.add_argument("--num-envs", type=int, default=2048)
+    parser.add_argument("--steps", type=int, default=100)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--out", type=Path)
+    args = parser.parse_args(argv)
+    if min(args.num_envs, args.steps, args.repeats) <= 0:
+        parser.error("--num-envs, --steps and --repeats must be positive")
+    result = time_wrappers(args.tool, args.num_envs, args.steps, args.repeats)
+    info = environment_info([], "")
+    result["environment"] = {**info, "command": " ".join(["python", *sys.argv])}
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.out:
+        args.out.write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
