@@ -15,9 +15,9 @@ The two trainers of the bench step the same `ToolEnv` but reset it differently:
   physics goes on): the env with no reset work at all, a floor for both.
 
 Each is a jitted `lax.scan` of `--steps` control steps with uniform random actions that
-returns only the rewards and each step's solver iterations (the last substep's, per env;
-their mean and the mean over steps of the batch's largest are reported, as the physics
-load each rollout met). The three alternate within each
+returns only the rewards and each step's active constraints per env (`active_constraints`:
+their mean, the mean over steps of the batch's largest, and the share of steps where some
+env has one are reported, as the physics load each rollout met). The three alternate within each
 repeat, so a drifting load skews all alike; medians are reported with each one's ratio to
 `brax`. A diagnostic for docs/BENCHMARKS.md, not part of the product.
 """
@@ -32,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from brax.envs.wrappers import training as brax_training
 
@@ -41,10 +42,31 @@ from mjx_toolgym.env import make_env
 from mjx_toolgym.tasks import TOOLS
 
 
+def active_constraints(data) -> jax.Array:
+    """Constraint rows with a nonzero force after the last physics substep of `data`.
+
+    The physics load's proxy: MJX's solver stops at once where no constraint is active and
+    iterates longer the more are, and under `vmap` its `while` loop runs as long as the
+    batch's slowest env. (MJX keeps no iteration count: `Data._impl.solver_niter` stays 0.)
+    """
+    return jnp.sum(data._impl.efc_force != 0, axis=-1)
+
+
+def load_summary(active: np.ndarray) -> dict[str, float]:
+    """Per-step active constraints `(steps, envs)` summed up: the mean per env, the mean of
+    the batch's largest, the share of envs with one, and of steps where any env has one."""
+    active = np.asarray(active, np.float64)
+    return {
+        "mean": float(active.mean()),
+        "batch_max": float(active.max(axis=1).mean()),
+        "envs_in_contact": float((active > 0).mean()),
+        "steps_with_contact": float((active.max(axis=1) > 0).mean()),
+    }
+
+
 def _per_step(state) -> dict[str, jax.Array]:
-    """What a rollout keeps of each step: the rewards and the last substep's solver
-    iterations per env (the `vmap`-ed solver loop runs as long as its batch's largest)."""
-    return {"reward": state.reward, "solver_niter": state.pipeline_state._impl.solver_niter}
+    """What a rollout keeps of each step: the rewards and the active constraints per env."""
+    return {"reward": state.reward, "active": active_constraints(state.pipeline_state)}
 
 
 def vmapped_rollout(env, num_envs: int, steps: int):
@@ -64,10 +86,16 @@ def vmapped_rollout(env, num_envs: int, steps: int):
     return run
 
 
-def brax_rollout(tool: str, num_envs: int, steps: int, episode_length: int):
-    """The same rollout of the env as brax's SAC wraps it (batched by brax's VmapWrapper)."""
+def brax_wrapped_env(tool: str, episode_length: int):
+    """The env as brax's SAC wraps it (`_brax_peer`): batched by brax's VmapWrapper, its
+    time limit and resets brax's own."""
     inner = make_env(tool, auto_reset=False, episode_length=_brax_peer.NO_TIME_LIMIT)
-    env = brax_training.wrap(inner, episode_length=episode_length, action_repeat=1)
+    return brax_training.wrap(inner, episode_length=episode_length, action_repeat=1)
+
+
+def brax_rollout(tool: str, num_envs: int, steps: int, episode_length: int):
+    """The same rollout of the env as brax's SAC wraps it."""
+    env = brax_wrapped_env(tool, episode_length)
 
     def run(key):
         reset_key, action_key = jax.random.split(key)
@@ -93,10 +121,10 @@ def time_wrappers(tool: str, num_envs: int, steps: int, repeats: int) -> dict[st
         "no_reset": vmapped_rollout(make_env(tool, auto_reset=False), num_envs, steps),
     }
     compiled = {name: compile_and_warm(fn) for name, fn in makers.items()}
-    solver = {}
-    for name, (fn, _) in compiled.items():
-        niter = np.asarray(fn(jax.random.PRNGKey(0))["solver_niter"], np.float64)
-        solver[name] = {"mean": float(niter.mean()), "batch_max": float(niter.max(axis=1).mean())}
+    load = {
+        name: load_summary(fn(jax.random.PRNGKey(0))["active"])
+        for name, (fn, _) in compiled.items()
+    }
     times: dict[str, list[float]] = {name: [] for name in compiled}
     for _ in range(repeats):
         for name, (fn, _) in compiled.items():
@@ -110,7 +138,7 @@ def time_wrappers(tool: str, num_envs: int, steps: int, repeats: int) -> dict[st
             "times_s": times[name],
             "ms_per_control_step": 1e3 * seconds / steps,
             "env_steps_per_s": num_envs * steps / seconds,
-            "solver_iterations": solver[name],
+            "active_constraints": load[name],
         }
     for row in rows.values():
         row["time_over_brax"] = row["seconds"] / rows["brax"]["seconds"]

@@ -1,0 +1,192 @@
+"""Do the bench's two frozen trainers meet the same physics? Count their active contacts.
+
+    python docs/diagnostics/policy_load.py [--tool T] [--num-envs N] [--warmup-steps W]
+        [--steps S] [--cross] [--out FILE]
+
+The bench's frozen comparison (`--train-lr 1e-9`) holds each trainer's policy at its own
+initialisation, and calls what is left of the gap between them the pipeline's. But MJX's
+constraint solver is a `while` loop that, under `vmap`, runs as many iterations as the
+batch's slowest env, and how many that is depends on how the tools press on the heads,
+that is, on the policy. Two differently initialised policies may load the physics
+differently. This replays, on any device, what each trainer's envs meet in the bench:
+
+- `project`: the project's actor as `make_train_fns(...).init(PRNGKey(0))` makes it (the
+  bench's config), acting in `make_env(tool)` (the auto-reset env training uses): uniform
+  random actions for the warm-up, as `warmup_steps` does, then tanh-Gaussian samples;
+- `brax`: brax's policy network initialised as `brax.training.agents.sac.train` does with
+  seed 0 (the same key splits, network factory and sizes as `_brax_peer`), acting in the
+  env as brax wraps it; brax prefills its buffer with that policy, not uniform actions.
+
+Both update their observation normaliser from every step's observations, as the trainers
+do (the policy reads normalised observations). Per control step it records the active
+constraint rows per env after the last physics substep (`env_wrappers.active_constraints`,
+the solver's load: MJX keeps no iteration count) and reports, over the steps after the
+warm-up and over the warm-up apart, `env_wrappers.load_summary` of them. `--cross` also runs
+each policy in the other env wrapper, to tell the policy's effect from the wrapper's. A
+diagnostic for docs/BENCHMARKS.md, not part of the product.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.training.acme import running_statistics, specs
+from brax.training.agents.sac import networks as sac_networks
+
+from mjx_toolgym.bench import _project_config, environment_info, parse_args, train_settings
+from mjx_toolgym.env import make_env
+from mjx_toolgym.sac import networks, trainer
+from mjx_toolgym.tasks import TOOLS
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from env_wrappers import active_constraints, brax_wrapped_env, load_summary  # noqa: E402
+
+
+def project_policy(tool: str, num_envs: int):
+    """(act, init_normalizer, update) of the project's freshly initialised actor."""
+    argv = ["--train", "--train-envs", str(num_envs), "--train-batch", str(num_envs)]
+    config = _project_config(tool, train_settings(parse_args(argv)))
+    fns = trainer.make_train_fns(config)
+    state = jax.jit(fns.init)(jax.random.PRNGKey(config.seed))
+    nets = networks.make_networks(
+        fns.env.observation_size, fns.env.action_size, config.hidden, config.critic_layout
+    )
+
+    def act(normalizer, obs, key):
+        obs = networks.normalize(normalizer, obs)
+        return networks.sample_action(state.actor_params, nets.actor, obs, key)[0]
+
+    return act, state.normalizer, networks.update_normalizer
+
+
+def brax_policy(obs_size: int, action_size: int, hidden=(256, 256), seed: int = 0):
+    """(act, init_normalizer, update) of brax's SAC policy as its `train` initialises it."""
+    sac_network = sac_networks.make_sac_networks(
+        observation_size=obs_size,
+        action_size=action_size,
+        preprocess_observations_fn=running_statistics.normalize,
+        hidden_layer_sizes=tuple(hidden),
+    )
+    # brax 0.14.2's sac.train: rng, key = split(PRNGKey(seed)); global_key, _ = split(rng);
+    # key_policy, _ = split(global_key); policy_network.init(key_policy).
+    rng, _ = jax.random.split(jax.random.PRNGKey(seed))
+    global_key, _ = jax.random.split(rng)
+    key_policy, _ = jax.random.split(global_key)
+    policy_params = sac_network.policy_network.init(key_policy)
+    make_policy = sac_networks.make_inference_fn(sac_network)
+    normalizer = running_statistics.init_state(specs.Array((obs_size,), jnp.dtype("float32")))
+
+    def act(normalizer, obs, key):
+        return make_policy((normalizer, policy_params), deterministic=False)(obs, key)[0]
+
+    return act, normalizer, running_statistics.update
+
+
+def load_rollout(
+    env_kind: str,
+    policy,
+    tool: str,
+    num_envs: int,
+    warmup: int,
+    steps: int,
+    uniform_warmup: bool,
+):
+    """Jitted rollout of `policy` in one env wrapper: each step's active constraints.
+
+    `uniform_warmup`: uniform random actions for the first `warmup` steps (the project's
+    warm-up); otherwise the policy acts from the start (brax's prefill)."""
+    act, normalizer, update = policy
+    if env_kind == "project":
+        env = make_env(tool)
+        reset, step = jax.vmap(env.reset), jax.vmap(env.step)
+    else:
+        env = brax_wrapped_env(tool, make_env(tool).unwrapped.config.episode_length)
+        reset, step = env.reset, env.step
+
+    def run(key):
+        reset_key, key = jax.random.split(key)
+        state = reset(jax.random.split(reset_key, num_envs))
+
+        def body(carry, t):
+            state, normalizer, key = carry
+            key, action_key = jax.random.split(key)
+            action = act(normalizer, state.obs, action_key)
+            if uniform_warmup:
+                uniform = jax.random.uniform(action_key, action.shape, minval=-1, maxval=1)
+                action = jnp.where(t < warmup, uniform, action)
+            normalizer = update(normalizer, state.obs)
+            state = step(state, action)
+            return (state, normalizer, key), active_constraints(state.pipeline_state)
+
+        carry = (state, normalizer, key)
+        return jax.lax.scan(body, carry, jnp.arange(warmup + steps))[1]
+
+    return jax.jit(run)
+
+
+def summarise(active: np.ndarray, warmup: int) -> dict[str, Any]:
+    """`load_summary` after the warm-up, and of the warm-up apart."""
+    return {
+        "policy": load_summary(active[warmup:]),
+        "warmup": load_summary(active[:warmup]) if warmup else None,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tool", choices=TOOLS, default="normal_wrench")
+    parser.add_argument("--num-envs", type=int, default=2048)
+    parser.add_argument("--warmup-steps", type=int, default=49, help="the bench's 100k/2048")
+    parser.add_argument("--steps", type=int, default=300, help="the bench's timed epochs")
+    parser.add_argument("--cross", action="store_true")
+    parser.add_argument("--out", type=Path)
+    args = parser.parse_args(argv)
+    if min(args.num_envs, args.steps) <= 0 or args.warmup_steps < 0:
+        parser.error("--num-envs and --steps must be positive, --warmup-steps >= 0")
+    probe = make_env(args.tool)
+    policies = {
+        "project": project_policy(args.tool, args.num_envs),
+        "brax": brax_policy(probe.observation_size, probe.action_size),
+    }
+    pairs = [("project", "project"), ("brax", "brax")]
+    if args.cross:
+        pairs += [("brax", "project"), ("project", "brax")]
+    rows = {}
+    for policy, env_kind in pairs:
+        fn = load_rollout(
+            env_kind,
+            policies[policy],
+            args.tool,
+            args.num_envs,
+            args.warmup_steps,
+            args.steps,
+            uniform_warmup=policy == "project",
+        )
+        active = np.asarray(fn(jax.random.PRNGKey(0)))
+        rows[f"{policy}_policy_in_{env_kind}_env"] = summarise(active, args.warmup_steps)
+        print(policy, env_kind, rows[f"{policy}_policy_in_{env_kind}_env"], flush=True)
+    info = environment_info([], "")
+    result = {
+        "tool": args.tool,
+        "num_envs": args.num_envs,
+        "warmup_steps": args.warmup_steps,
+        "steps": args.steps,
+        "active_constraints": rows,
+        "environment": {**info, "command": " ".join(["python", *sys.argv])},
+    }
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.out:
+        args.out.write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
