@@ -145,6 +145,17 @@ def time_wrappers(tool: str, num_envs: int, steps: int, repeats: int) -> dict[st
     return {"tool": tool, "num_envs": num_envs, "steps": steps, "repeats": repeats, **rows}
 
 
+def report(result: dict[str, Any], out: Path | None) -> None:
+    """Adds this run's environment (its own command line) to `result`, prints it as JSON
+    and writes it to `out` if given."""
+    info = environment_info([], "")
+    result["environment"] = {**info, "command": " ".join(["python", *sys.argv])}
+    text = json.dumps(result, indent=2)
+    print(text)
+    if out:
+        out.write_text(text + "\n")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tool", choices=TOOLS, default="normal_wrench")
@@ -155,13 +166,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if min(args.num_envs, args.steps, args.repeats) <= 0:
         parser.error("--num-envs, --steps and --repeats must be positive")
-    result = time_wrappers(args.tool, args.num_envs, args.steps, args.repeats)
-    info = environment_info([], "")
-    result["environment"] = {**info, "command": " ".join(["python", *sys.argv])}
-    text = json.dumps(result, indent=2)
-    print(text)
-    if args.out:
-        args.out.write_text(text + "\n")
+    report(time_wrappers(args.tool, args.num_envs, args.steps, args.repeats), args.out)
     return 0
 
 

@@ -29,7 +29,6 @@ diagnostic for docs/BENCHMARKS.md, not part of the product.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -40,13 +39,13 @@ import numpy as np
 from brax.training.acme import running_statistics, specs
 from brax.training.agents.sac import networks as sac_networks
 
-from mjx_toolgym.bench import _project_config, environment_info, parse_args, train_settings
+from mjx_toolgym.bench import _project_config, parse_args, train_settings
 from mjx_toolgym.env import make_env
 from mjx_toolgym.sac import networks, trainer
 from mjx_toolgym.tasks import TOOLS
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from env_wrappers import active_constraints, brax_wrapped_env, load_summary  # noqa: E402
+from env_wrappers import active_constraints, brax_wrapped_env, load_summary, report  # noqa: E402
 
 
 def project_policy(tool: str, num_envs: int):
@@ -172,19 +171,14 @@ def main(argv: list[str] | None = None) -> int:
         active = np.asarray(fn(jax.random.PRNGKey(0)))
         rows[f"{policy}_policy_in_{env_kind}_env"] = summarise(active, args.warmup_steps)
         print(policy, env_kind, rows[f"{policy}_policy_in_{env_kind}_env"], flush=True)
-    info = environment_info([], "")
     result = {
         "tool": args.tool,
         "num_envs": args.num_envs,
         "warmup_steps": args.warmup_steps,
         "steps": args.steps,
         "active_constraints": rows,
-        "environment": {**info, "command": " ".join(["python", *sys.argv])},
     }
-    text = json.dumps(result, indent=2)
-    print(text)
-    if args.out:
-        args.out.write_text(text + "\n")
+    report(result, args.out)
     return 0
 
 
