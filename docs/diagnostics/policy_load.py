@@ -22,14 +22,18 @@ do (the policy reads normalised observations). Per control step it records the a
 constraint rows per env after the last physics substep (`env_wrappers.active_constraints`,
 the solver's load: MJX keeps no iteration count) and reports, over the steps after the
 warm-up and over the warm-up apart, `env_wrappers.load_summary` of them. `--cross` also runs
-each policy in the other env wrapper, to tell the policy's effect from the wrapper's. A
-diagnostic for docs/BENCHMARKS.md, not part of the product.
+each policy in the other env wrapper, to tell the policy's effect from the wrapper's.
+`--repeats R` also times each rollout (whole, warm-up included; median of R, alternating),
+as the cost of the load on this device. A diagnostic for docs/BENCHMARKS.md, not part of
+the product.
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -138,6 +142,18 @@ def summarise(active: np.ndarray, warmup: int) -> dict[str, Any]:
     }
 
 
+def time_rollouts(rollouts: dict[str, Any], repeats: int) -> dict[str, float]:
+    """Median seconds of each compiled rollout, the rollouts alternating in every repeat (a
+    drifting load then skews all alike)."""
+    times: dict[str, list[float]] = {name: [] for name in rollouts}
+    for _ in range(repeats):
+        for name, fn in rollouts.items():
+            start = time.perf_counter()
+            jax.block_until_ready(fn(jax.random.PRNGKey(0)))
+            times[name].append(time.perf_counter() - start)
+    return {name: statistics.median(values) for name, values in times.items()}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tool", choices=TOOLS, default="normal_wrench")
@@ -145,10 +161,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--warmup-steps", type=int, default=49, help="the bench's 100k/2048")
     parser.add_argument("--steps", type=int, default=300, help="the bench's timed epochs")
     parser.add_argument("--cross", action="store_true")
+    parser.add_argument(
+        "--repeats", type=int, default=0, help="also time each rollout (median of R)"
+    )
     parser.add_argument("--out", type=Path)
     args = parser.parse_args(argv)
-    if min(args.num_envs, args.steps) <= 0 or args.warmup_steps < 0:
-        parser.error("--num-envs and --steps must be positive, --warmup-steps >= 0")
+    if min(args.num_envs, args.steps) <= 0 or min(args.warmup_steps, args.repeats) < 0:
+        parser.error("--num-envs, --steps must be positive; --warmup-steps, --repeats >= 0")
     probe = make_env(args.tool)
     policies = {
         "project": project_policy(args.tool, args.num_envs),
@@ -157,9 +176,10 @@ def main(argv: list[str] | None = None) -> int:
     pairs = [("project", "project"), ("brax", "brax")]
     if args.cross:
         pairs += [("brax", "project"), ("project", "brax")]
-    rows = {}
+    rows, rollouts = {}, {}
     for policy, env_kind in pairs:
-        fn = load_rollout(
+        name = f"{policy}_policy_in_{env_kind}_env"
+        rollouts[name] = fn = load_rollout(
             env_kind,
             policies[policy],
             args.tool,
@@ -169,8 +189,11 @@ def main(argv: list[str] | None = None) -> int:
             uniform_warmup=policy == "project",
         )
         active = np.asarray(fn(jax.random.PRNGKey(0)))
-        rows[f"{policy}_policy_in_{env_kind}_env"] = summarise(active, args.warmup_steps)
-        print(policy, env_kind, rows[f"{policy}_policy_in_{env_kind}_env"], flush=True)
+        rows[name] = summarise(active, args.warmup_steps)
+        print(name, rows[name], flush=True)
+    if args.repeats:
+        for name, seconds in time_rollouts(rollouts, args.repeats).items():
+            rows[name]["rollout_s"] = seconds
     result = {
         "tool": args.tool,
         "num_envs": args.num_envs,
