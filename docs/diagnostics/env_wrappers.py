@@ -28,6 +28,7 @@ import argparse
 import json
 import statistics
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -39,7 +40,7 @@ from brax.envs.wrappers import training as brax_training
 from mjx_toolgym import _brax_peer
 from mjx_toolgym.bench import compile_and_warm, environment_info, time_call
 from mjx_toolgym.env import make_env
-from mjx_toolgym.tasks import TOOLS
+from mjx_toolgym.tasks import TOOLS, make_task_config
 
 
 def active_constraints(data) -> jax.Array:
@@ -69,16 +70,35 @@ def _per_step(state) -> dict[str, jax.Array]:
     return {"reward": state.reward, "active": active_constraints(state.pipeline_state)}
 
 
-def vmapped_rollout(env, num_envs: int, steps: int):
-    """`steps` random-action control steps of `vmap(env)`; returns `_per_step` of each."""
+ENV_KINDS = ("project", "brax", "no_reset")
+"""The env wrappers this compares (module docstring)."""
+
+
+def batched_env(kind: str, tool: str) -> tuple[Callable, Callable, int]:
+    """`(reset(keys), step(states, actions), action_size)` of one env kind, batched over a
+    leading env axis: by `jax.vmap` for the project's envs, by brax's VmapWrapper for brax's.
+    """
+    if kind == "brax":
+        inner = make_env(tool, auto_reset=False, episode_length=_brax_peer.NO_TIME_LIMIT)
+        episode_length = make_task_config().episode_length
+        env = brax_training.wrap(inner, episode_length=episode_length, action_repeat=1)
+        return env.reset, env.step, env.action_size
+    env = make_env(tool, auto_reset=kind == "project")
+    return jax.vmap(env.reset), jax.vmap(env.step), env.action_size
+
+
+def random_rollout_fn(kind: str, tool: str, num_envs: int, steps: int) -> Callable:
+    """`steps` uniform-random-action control steps of one env kind; returns `_per_step` of
+    each."""
+    reset, step, action_size = batched_env(kind, tool)
 
     def run(key):
         reset_key, action_key = jax.random.split(key)
-        state = jax.vmap(env.reset)(jax.random.split(reset_key, num_envs))
+        state = reset(jax.random.split(reset_key, num_envs))
 
         def body(state, key):
-            action = jax.random.uniform(key, (num_envs, env.action_size), minval=-1, maxval=1)
-            state = jax.vmap(env.step)(state, action)
+            action = jax.random.uniform(key, (num_envs, action_size), minval=-1, maxval=1)
+            state = step(state, action)
             return state, _per_step(state)
 
         return jax.lax.scan(body, state, jax.random.split(action_key, steps))[1]
@@ -86,49 +106,26 @@ def vmapped_rollout(env, num_envs: int, steps: int):
     return run
 
 
-def brax_wrapped_env(tool: str, episode_length: int):
-    """The env as brax's SAC wraps it (`_brax_peer`): batched by brax's VmapWrapper, its
-    time limit and resets brax's own."""
-    inner = make_env(tool, auto_reset=False, episode_length=_brax_peer.NO_TIME_LIMIT)
-    return brax_training.wrap(inner, episode_length=episode_length, action_repeat=1)
-
-
-def brax_rollout(tool: str, num_envs: int, steps: int, episode_length: int):
-    """The same rollout of the env as brax's SAC wraps it."""
-    env = brax_wrapped_env(tool, episode_length)
-
-    def run(key):
-        reset_key, action_key = jax.random.split(key)
-        state = env.reset(jax.random.split(reset_key, num_envs))
-
-        def body(state, key):
-            action = jax.random.uniform(key, (num_envs, env.action_size), minval=-1, maxval=1)
-            state = env.step(state, action)
-            return state, _per_step(state)
-
-        return jax.lax.scan(body, state, jax.random.split(action_key, steps))[1]
-
-    return run
+def alternate_times(compiled: dict[str, Callable], repeats: int) -> dict[str, list[float]]:
+    """Seconds of each compiled function of a key (`bench.time_call`), all of them in turn
+    in every repeat, so a drifting load skews all alike."""
+    times: dict[str, list[float]] = {name: [] for name in compiled}
+    for _ in range(repeats):
+        for name, fn in compiled.items():
+            times[name].append(time_call(fn))
+    return times
 
 
 def time_wrappers(tool: str, num_envs: int, steps: int, repeats: int) -> dict[str, Any]:
     """Compiles the three rollouts, then times them alternately; medians and ratios."""
-    project_env = make_env(tool)
-    episode_length = project_env.unwrapped.config.episode_length
-    makers = {
-        "project": vmapped_rollout(project_env, num_envs, steps),
-        "brax": brax_rollout(tool, num_envs, steps, episode_length),
-        "no_reset": vmapped_rollout(make_env(tool, auto_reset=False), num_envs, steps),
+    compiled = {
+        kind: compile_and_warm(random_rollout_fn(kind, tool, num_envs, steps)) for kind in ENV_KINDS
     }
-    compiled = {name: compile_and_warm(fn) for name, fn in makers.items()}
     load = {
         name: load_summary(fn(jax.random.PRNGKey(0))["active"])
         for name, (fn, _) in compiled.items()
     }
-    times: dict[str, list[float]] = {name: [] for name in compiled}
-    for _ in range(repeats):
-        for name, (fn, _) in compiled.items():
-            times[name].append(time_call(fn))
+    times = alternate_times({name: fn for name, (fn, _) in compiled.items()}, repeats)
     rows = {}
     for name, (_, compile_s) in compiled.items():
         seconds = statistics.median(times[name])

@@ -33,7 +33,6 @@ from __future__ import annotations
 import argparse
 import statistics
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -49,7 +48,13 @@ from mjx_toolgym.sac import networks, trainer
 from mjx_toolgym.tasks import TOOLS
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from env_wrappers import active_constraints, brax_wrapped_env, load_summary, report  # noqa: E402
+from env_wrappers import (  # noqa: E402
+    active_constraints,
+    alternate_times,
+    batched_env,
+    load_summary,
+    report,
+)
 
 
 def project_policy(tool: str, num_envs: int):
@@ -106,12 +111,7 @@ def load_rollout(
     `uniform_warmup`: uniform random actions for the first `warmup` steps (the project's
     warm-up); otherwise the policy acts from the start (brax's prefill)."""
     act, normalizer, update = policy
-    if env_kind == "project":
-        env = make_env(tool)
-        reset, step = jax.vmap(env.reset), jax.vmap(env.step)
-    else:
-        env = brax_wrapped_env(tool, make_env(tool).unwrapped.config.episode_length)
-        reset, step = env.reset, env.step
+    reset, step, _ = batched_env(env_kind, tool)
 
     def run(key):
         reset_key, key = jax.random.split(key)
@@ -140,18 +140,6 @@ def summarise(active: np.ndarray, warmup: int) -> dict[str, Any]:
         "policy": load_summary(active[warmup:]),
         "warmup": load_summary(active[:warmup]) if warmup else None,
     }
-
-
-def time_rollouts(rollouts: dict[str, Any], repeats: int) -> dict[str, float]:
-    """Median seconds of each compiled rollout, the rollouts alternating in every repeat (a
-    drifting load then skews all alike)."""
-    times: dict[str, list[float]] = {name: [] for name in rollouts}
-    for _ in range(repeats):
-        for name, fn in rollouts.items():
-            start = time.perf_counter()
-            jax.block_until_ready(fn(jax.random.PRNGKey(0)))
-            times[name].append(time.perf_counter() - start)
-    return {name: statistics.median(values) for name, values in times.items()}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -192,8 +180,8 @@ def main(argv: list[str] | None = None) -> int:
         rows[name] = summarise(active, args.warmup_steps)
         print(name, rows[name], flush=True)
     if args.repeats:
-        for name, seconds in time_rollouts(rollouts, args.repeats).items():
-            rows[name]["rollout_s"] = seconds
+        for name, seconds in alternate_times(rollouts, args.repeats).items():
+            rows[name]["rollout_s"] = statistics.median(seconds)
     result = {
         "tool": args.tool,
         "num_envs": args.num_envs,
