@@ -21,6 +21,8 @@ from mjx_toolgym.assets import load_model, tooltip_offset
 from mjx_toolgym.tasks import TaskConfig, make_task_config, moving_grasp, tool_spec
 
 METRIC_NAMES = ("success", "pos_error", "yaw_error", "nonfinite")
+MJX_IMPLS = ("jax", "warp")
+"""MJX implementations the env runs on (`make_env(..., impl=...)`); "warp" needs warp-lang."""
 
 
 class ToolEnv(Env):
@@ -31,16 +33,38 @@ class ToolEnv(Env):
       tool_spec: the tool's `ToolSpec`.
       config: the `TaskConfig`.
       mj_model: the C MuJoCo model (for rendering and the classic twin).
-      mjx_model: the same model on the device.
+      mjx_model: the same model on the device, built for `impl`.
+      impl: the MJX implementation, "jax" (default) or "warp" (MuJoCo Warp's GPU kernels).
+      warp_num_envs: with impl "warp", how many envs one vmapped call steps (None for "jax").
       obs_layout: slice of the observation for `ee_pose`, `tooltip_pose`, `screw_pose`.
     """
 
-    def __init__(self, tool: str, config: TaskConfig, model_path: str | None = None):
+    def __init__(
+        self,
+        tool: str,
+        config: TaskConfig,
+        model_path: str | None = None,
+        impl: str = "jax",
+        warp_num_envs: int | None = None,
+    ):
+        _check_impl(impl, warp_num_envs)
         self.tool = tool
         self.tool_spec = tool_spec(tool)
         self.config = config
+        self.impl = impl
+        self.warp_num_envs = warp_num_envs
         self.mj_model = load_model(tool, config, model_path)
-        self.mjx_model = mjx.put_model(self.mj_model)
+        self.mjx_model = mjx.put_model(self.mj_model, impl=impl)
+        self._data_sizes = {}
+        if impl == "warp":
+            # MuJoCo Warp keeps one contact list for all the worlds of a call, so it is sized
+            # for the whole batch; constraint rows are per world. Both get what the JAX
+            # implementation allocates per env, so neither backend drops a contact.
+            per_env = mjx.make_data(self.mj_model, impl="jax")._impl
+            self._data_sizes = {
+                "naconmax": warp_num_envs * per_env.contact.dist.shape[0],
+                "njmax": per_env.efc_J.shape[0],
+            }
         self.tooltip_offset = tooltip_offset(self.mj_model)
         self.obs_layout = dict(obs_lib.OBS_LAYOUT)
         self._tool_body = self.mj_model.body("tool").id
@@ -89,7 +113,9 @@ class ToolEnv(Env):
           forward: run MuJoCo's forward pass so that `pipeline_state` holds positions; the
             observation does not need it.
         """
-        data = mjx.make_data(self.mjx_model)
+        # Warp's data is allocated from the C model (MJX's rule); JAX's from the device model.
+        source = self.mj_model if self.impl == "warp" else self.mjx_model
+        data = mjx.make_data(source, impl=self.impl, **self._data_sizes)
         qpos = jnp.asarray(episode["qpos"], jnp.float32)
         data = data.replace(
             qpos=qpos,
@@ -183,7 +209,8 @@ class ToolEnv(Env):
         # A diverged state is replaced by the last finite one, so nothing non-finite reaches
         # an observation or a reward; the episode is then cut (truncation, not termination:
         # its value is not zero).
-        data = jax.tree_util.tree_map(lambda a, b: jnp.where(finite, a, b), after, before)
+        # (`Data.where`, not a tree_map: Warp's contact list is shared by the batch.)
+        data = before.where(finite, after)
         observation, reward, metrics = self._measure(data, state.info)
         metrics["nonfinite"] = 1.0 - finite.astype(jnp.float32)
         episode_step = state.info["episode_step"] + 1
@@ -243,12 +270,36 @@ class AutoResetEnv(Wrapper):
             "episode_step": pick(fresh.info["episode_step"], stepped.info["episode_step"]),
             "final_obs": stepped.obs,
         }
-        data = jax.tree_util.tree_map(pick, fresh.pipeline_state, stepped.pipeline_state)
+        data = stepped.pipeline_state.where(done, fresh.pipeline_state)
         return stepped.replace(pipeline_state=data, obs=pick(fresh.obs, stepped.obs), info=info)
 
 
+def _check_impl(impl: str, warp_num_envs: int | None) -> None:
+    if impl not in MJX_IMPLS:
+        raise ValueError(f"impl={impl!r}: choose one of {', '.join(MJX_IMPLS)}")
+    if impl == "warp":
+        if not isinstance(warp_num_envs, int) or isinstance(warp_num_envs, bool):
+            raise ValueError(
+                f"warp_num_envs={warp_num_envs!r}: impl 'warp' needs the number of envs one "
+                "vmapped call steps (a positive integer), to size its shared contact list"
+            )
+        if warp_num_envs <= 0:
+            raise ValueError(f"warp_num_envs={warp_num_envs!r}: must be a positive integer")
+    elif warp_num_envs is not None:
+        raise ValueError(
+            f"warp_num_envs={warp_num_envs!r}: only impl 'warp' takes it; leave it out "
+            f"for impl {impl!r}"
+        )
+
+
 def make_env(
-    tool: str, *, auto_reset: bool = True, model_path: str | None = None, **overrides: Any
+    tool: str,
+    *,
+    auto_reset: bool = True,
+    model_path: str | None = None,
+    impl: str = "jax",
+    warp_num_envs: int | None = None,
+    **overrides: Any,
 ) -> ToolEnv | AutoResetEnv:
     """Builds the MJX env of one ToolGym task.
 
@@ -257,6 +308,10 @@ def make_env(
       auto_reset: wrap in `AutoResetEnv` (the default, what training uses); False gives the
         bare `ToolEnv`, whose episodes end with `done` and stay ended.
       model_path: an MJCF file to use instead of the packaged one.
+      impl: the MJX implementation (`MJX_IMPLS`): "jax", or "warp" (needs warp-lang; what it
+        supports is MuJoCo Warp's, and the bench measures it beside "jax").
+      warp_num_envs: impl "warp" only, and then required: the envs that one vmapped call
+        steps. MuJoCo Warp's contact list is shared by all of them and sized for this many.
       **overrides: fields of `TaskConfig` (e.g. `anchor=False`, `episode_length=100`).
 
     Returns:
@@ -267,7 +322,7 @@ def make_env(
       ValueError: an unknown tool or option, or an out-of-range value.
     """
     spec = tool_spec(tool)
-    env = ToolEnv(spec.name, make_task_config(**overrides), model_path)
+    env = ToolEnv(spec.name, make_task_config(**overrides), model_path, impl, warp_num_envs)
     return AutoResetEnv(env) if auto_reset else env
 
 

@@ -134,3 +134,33 @@ def test_bad_arguments_name_the_value():
     with pytest.raises(ValueError, match="failed to load"):
         mjx_toolgym.make_env("pipe_wrench", model_path=__file__)
     assert tool_spec("screwdriver").screw == "slot"
+    with pytest.raises(ValueError, match=r"impl='cpp': choose one of jax, warp"):
+        mjx_toolgym.make_env("screwdriver", impl="cpp")
+    with pytest.raises(ValueError, match=r"warp_num_envs=None: impl 'warp' needs"):
+        mjx_toolgym.make_env("screwdriver", impl="warp")
+    with pytest.raises(ValueError, match=r"warp_num_envs=0: must be a positive integer"):
+        mjx_toolgym.make_env("screwdriver", impl="warp", warp_num_envs=0)
+    with pytest.raises(ValueError, match=r"warp_num_envs=8: only impl 'warp' takes it"):
+        mjx_toolgym.make_env("screwdriver", warp_num_envs=8)
+
+
+@pytest.mark.slow
+def test_warp_env_steps_as_the_jax_env():
+    """The env on MuJoCo Warp (its CPU device here) gives the JAX env's rollout.
+
+    Needs warp-lang (not a dependency: `pip install warp-lang==1.18.0`, the version MJX pins);
+    its first CPU kernel build takes minutes. Auto-resets every 5 steps are inside the run.
+    """
+    pytest.importorskip("warp")
+    rollouts = {}
+    for impl, sizes in (("jax", {}), ("warp", {"warp_num_envs": 4})):
+        env = mjx_toolgym.make_env("normal_wrench", episode_length=5, impl=impl, **sizes)
+        run = jax.jit(lambda key, env=env: mjx_toolgym.env.random_rollout(env, key, 4, 12)[1])
+        rollouts[impl] = run(jax.random.PRNGKey(3))
+    jax_run, warp_run = rollouts["jax"], rollouts["warp"]
+    assert float(jnp.sum(jax_run.done)) >= 8  # two resets per env
+    np.testing.assert_allclose(warp_run.reward, jax_run.reward, atol=1e-4)
+    np.testing.assert_allclose(
+        warp_run.pipeline_state.qpos, jax_run.pipeline_state.qpos, atol=1e-4
+    )
+    np.testing.assert_array_equal(warp_run.done, jax_run.done)
