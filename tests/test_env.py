@@ -160,7 +160,5 @@ def test_warp_env_steps_as_the_jax_env():
     jax_run, warp_run = rollouts["jax"], rollouts["warp"]
     assert float(jnp.sum(jax_run.done)) >= 8  # two resets per env
     np.testing.assert_allclose(warp_run.reward, jax_run.reward, atol=1e-4)
-    np.testing.assert_allclose(
-        warp_run.pipeline_state.qpos, jax_run.pipeline_state.qpos, atol=1e-4
-    )
+    np.testing.assert_allclose(warp_run.pipeline_state.qpos, jax_run.pipeline_state.qpos, atol=1e-4)
     np.testing.assert_array_equal(warp_run.done, jax_run.done)
