@@ -3,15 +3,15 @@
 # "The MJX Warp backend"). The wheel (149 MB) travels as three parts over three calls on one warm
 # machine, which keeps /tmp between calls while it stays warm (30 s).
 #
-#   here, once:   bash docs/device/warp_in_parts.sh pack          -> .wchunk/part00..02
+#   here, once:   bash train/device_warp_parts.sh pack          -> .wchunk/part00..02
 #   device call 1 (carry .whl .wchunk/part00): the wheel prefix, then  ... store part00
 #   device call 2 (carry .wchunk/part01):                               ... store part01
-#   device call 3 (carry .wchunk/part02):      ... store part02 && ... install, then the bench
+#   device call 3 (carry .wchunk/part02 .wchunk/sha256): ... store part02 && ... install, then the bench
 #
 # The package goes in without warp-clang.so (Warp's CPU compiler, which a CUDA device does not
 # load), its examples and its tests. MJX 3.17 pins warp-lang 1.18.0.
 set -euo pipefail
-cd "$(dirname "$0")/../.."
+cd "$(dirname "$0")/.."
 WARP_VERSION=1.18.0
 PARTS=/tmp/wparts
 case "${1:-}" in
