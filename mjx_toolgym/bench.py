@@ -276,7 +276,8 @@ def _check_impl(impl: str) -> None:
             importlib.import_module("warp")
         except ImportError as e:
             _fail(
-                f"--impl warp: warp is not importable ({e}); pip install warp-lang, or --impl jax"
+                f"--impl warp: warp is not importable ({e}); pip install warp-lang==1.18.0 "
+                "(the version MJX pins), or --impl jax"
             )
 
 

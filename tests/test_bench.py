@@ -14,6 +14,7 @@ from mjx_toolgym import bench
         (["--num-envs", "0"], "--num-envs"),
         (["--num-envs", "a"], "--num-envs"),
         (["--tool", "hammer"], "--tool"),
+        (["--impl", "cpp"], "--impl"),
     ],
 )
 def test_bad_input_exits_2_naming_the_flag(argv, flag, capsys):
@@ -22,6 +23,22 @@ def test_bad_input_exits_2_naming_the_flag(argv, flag, capsys):
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
     assert flag in err and argv[1] in err and err.count("\n") == 1
+
+
+def test_impl_warp_without_warp_exits_2_with_the_install_line(capsys, tmp_path):
+    """Before anything is built: one line naming the package and version, or --impl jax."""
+    try:
+        import warp  # noqa: F401
+
+        pytest.skip("warp-lang is installed here")
+    except ImportError:
+        pass
+    with pytest.raises(SystemExit) as exit_info:
+        bench.main(["--impl", "warp", "--out", str(tmp_path / "out")])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "--impl warp" in err and "warp-lang==1.18.0" in err and err.count("\n") == 1
+    assert not (tmp_path / "out").exists()
 
 
 TRAIN_ARGV = [
