@@ -7,7 +7,7 @@ import pytest
 
 import mjx_toolgym
 from mjx_toolgym import obs as obs_lib
-from mjx_toolgym.tasks import tool_spec
+from mjx_toolgym.tasks import MOVING_GRASP, tool_spec
 
 NUM_ENVS = 8
 NUM_STEPS = 20
@@ -145,16 +145,22 @@ def test_bad_arguments_name_the_value():
 
 
 @pytest.mark.slow
-def test_warp_env_steps_as_the_jax_env():
+@pytest.mark.parametrize("grasp", ["fixed", "moving"])
+def test_warp_env_steps_as_the_jax_env(grasp):
     """The env on MuJoCo Warp (its CPU device here) gives the JAX env's rollout.
 
     Needs warp-lang (not a dependency: `pip install warp-lang==1.18.0`, the version MJX pins);
     its first CPU kernel build takes minutes. Auto-resets every 5 steps are inside the run.
+    With the moving grasp each env's model holds the tool elsewhere (per-env `body_pos` and
+    `body_quat` under `vmap`); Warp must place it as JAX does.
     """
     pytest.importorskip("warp")
+    overrides = MOVING_GRASP if grasp == "moving" else {}
     rollouts = {}
     for impl, sizes in (("jax", {}), ("warp", {"warp_num_envs": 4})):
-        env = mjx_toolgym.make_env("normal_wrench", episode_length=5, impl=impl, **sizes)
+        env = mjx_toolgym.make_env(
+            "normal_wrench", episode_length=5, impl=impl, **sizes, **overrides
+        )
         run = jax.jit(lambda key, env=env: mjx_toolgym.env.random_rollout(env, key, 4, 12)[1])
         rollouts[impl] = run(jax.random.PRNGKey(3))
     jax_run, warp_run = rollouts["jax"], rollouts["warp"]
@@ -162,3 +168,7 @@ def test_warp_env_steps_as_the_jax_env():
     np.testing.assert_allclose(warp_run.reward, jax_run.reward, atol=1e-4)
     np.testing.assert_allclose(warp_run.pipeline_state.qpos, jax_run.pipeline_state.qpos, atol=1e-4)
     np.testing.assert_array_equal(warp_run.done, jax_run.done)
+    # Body positions (the tool's included) after every step, not only the joints.
+    np.testing.assert_allclose(warp_run.pipeline_state.xpos, jax_run.pipeline_state.xpos, atol=1e-4)
+    if grasp == "moving":  # the grasps differ between envs, so the check above has teeth
+        assert float(jnp.std(jax_run.info["grasp"][0, :, 2])) > 1e-3
