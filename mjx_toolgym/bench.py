@@ -44,7 +44,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime
-import importlib
 import json
 import multiprocessing as mp
 import os
@@ -64,7 +63,7 @@ from mujoco import mjx
 from mjx_toolgym import obs as obs_lib
 from mjx_toolgym._cli import enable_compile_cache, package_versions
 from mjx_toolgym.classic import make_classic_env
-from mjx_toolgym.env import MJX_IMPLS, make_env, random_rollout
+from mjx_toolgym.env import MJX_IMPLS, check_warp_importable, make_env, random_rollout
 from mjx_toolgym.sac.trainer import (
     UPDATE_ORDERS,
     TrainConfig,
@@ -271,14 +270,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 def _check_impl(impl: str) -> None:
     # Checked before anything is built, so a missing warp is one clear line, not a traceback.
-    if impl == "warp":
-        try:
-            importlib.import_module("warp")
-        except ImportError as e:
-            _fail(
-                f"--impl warp: warp is not importable ({e}); pip install warp-lang==1.18.0 "
-                "(the version MJX pins), or --impl jax"
-            )
+    if impl == "warp" and (problem := check_warp_importable()):
+        _fail(f"--impl warp: {problem}, or --impl jax")
 
 
 def env_for(env, impl: str, num_envs: int):

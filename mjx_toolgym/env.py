@@ -9,6 +9,7 @@ noise, wherever one ended, keeping the true final observation in `info["final_ob
 
 from __future__ import annotations
 
+import importlib
 from typing import Any
 
 import jax
@@ -272,6 +273,19 @@ class AutoResetEnv(Wrapper):
         }
         data = stepped.pipeline_state.where(done, fresh.pipeline_state)
         return stepped.replace(pipeline_state=data, obs=pick(fresh.obs, stepped.obs), info=info)
+
+
+def check_warp_importable() -> str:
+    """Why impl "warp" cannot run here ("" when it can): warp-lang must import.
+
+    Checked before anything is built, so a missing warp is one clear line, not a traceback
+    from inside MJX.
+    """
+    try:
+        importlib.import_module("warp")
+    except ImportError as e:
+        return f"warp is not importable ({e}); pip install warp-lang==1.18.0 (the version MJX pins)"
+    return ""
 
 
 def _check_impl(impl: str, warp_num_envs: int | None) -> None:

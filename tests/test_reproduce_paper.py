@@ -25,6 +25,10 @@ def test_bad_options_exit_2_before_anything_runs(reproduce, tmp_path, capsys):
     assert err.count("\n") == 1 and "--config='no_such_config'" in err and "gpu" in err
     assert reproduce.main(["--total-steps", "-5", "--runs-dir", str(runs)]) == 2
     assert "total_steps" in capsys.readouterr().err
+    # Warp cannot take the seeds' vmap (or is not installed): refused either way, by name.
+    assert reproduce.main(["--set", 'impl="warp"', "--tag", "w", "--runs-dir", str(runs)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "impl='warp'" in err
     assert not runs.exists()
 
 

@@ -1,6 +1,7 @@
 """The trainer and the `python -m mjx_toolgym.train` CLI: compile once, pure train(), errors,
 kill and resume."""
 
+import importlib.util
 import json
 import os
 import signal
@@ -136,6 +137,54 @@ def test_a_resumed_run_may_change_its_cuda_graphs_not_its_learn_gate():
     assert changed == ("learn_gate", "select", "cond")
 
 
+def test_impl_rejects_unknown_values_and_warp_on_several_devices():
+    with pytest.raises(ValueError, match=r"impl='cpp': choose one of jax, warp"):
+        trainer.make_train_config(impl="cpp")
+    with pytest.raises(ValueError, match=r"devices=2: impl 'warp' trains on one device"):
+        trainer.make_train_config(impl="warp", devices=2)
+    if importlib.util.find_spec("warp") is None:
+        with pytest.raises(ValueError, match=r"impl='warp': warp is not importable.*1\.18\.0"):
+            trainer.make_train_config(impl="warp")
+
+
+@pytest.mark.slow
+def test_training_on_warp_follows_training_on_jax(tmp_path):
+    """The trainer on MuJoCo Warp's env (its CPU device here): the same learning as on JAX,
+    then the CLI's run on Warp, checkpointed and extended by a resume.
+
+    Needs warp-lang (`pip install warp-lang==1.18.0`); its first CPU kernel build takes minutes.
+    """
+    pytest.importorskip("warp")
+    histories = {}
+    for impl in ("jax", "warp"):
+        config = trainer.make_train_config(**TINY, impl=impl)
+        _, history = jax.jit(lambda key, config=config: trainer.train(key, config))(
+            jax.random.PRNGKey(0)
+        )
+        histories[impl] = jax.tree_util.tree_map(np.asarray, history)
+    jax_run, warp_run = histories["jax"], histories["warp"]
+    assert float(jax_run["critic_loss"][-1]) != float(jax_run["critic_loss"][1])  # it learns
+    for name in ("reward", "critic_loss", "actor_loss", "q", "alpha"):
+        np.testing.assert_allclose(warp_run[name], jax_run[name], rtol=1e-4, atol=1e-5)
+    for name, value in jax_run["final_eval"].items():
+        np.testing.assert_allclose(warp_run["final_eval"][name], value, rtol=1e-4, atol=1e-5)
+
+    run_dir = tmp_path / "warp_run"
+    first = _train_cmd(run_dir, "--impl", "warp", "--total-steps", "40")
+    done = subprocess.run(first, env=_env(), capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stdout + done.stderr
+    extended = _train_cmd(run_dir, "--impl", "warp", "--resume")  # TINY's 80 steps
+    done = subprocess.run(extended, env=_env(), capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "resumed" in done.stdout.lower()
+    assert load_policy(run_dir / "policy.npz") is not None
+    # Switching the implementation is not a resume: the saved physics state is Warp's.
+    switched = subprocess.run(
+        _train_cmd(run_dir, "--resume"), env=_env(), capture_output=True, text=True, timeout=900
+    )
+    assert switched.returncode == 2 and "impl='jax' differs" in switched.stderr
+
+
 @pytest.mark.parametrize("cuda_graphs", sorted(trainer.CUDA_GRAPHS))
 def test_every_cuda_graphs_value_is_an_option_xla_accepts(cuda_graphs):
     # XLA refuses an unknown compile option or a bad value at compile time, on any device;
@@ -175,6 +224,7 @@ def test_eval_keys_are_fixed_and_held_out():
         (["--discount", "1.5"], "discount=1.5"),
         (["--resume"], "holds no run"),
         (["--grasp-pos-range", "1"], "unrecognized"),
+        (["--impl", "cpp"], "impl='cpp'"),
     ],
 )
 def test_bad_values_exit_2(tmp_path, capsys, flags, message):

@@ -423,6 +423,14 @@ def run(args: argparse.Namespace) -> int:
                     config = trainer.make_train_config(**overrides)
                 except ValueError as err:
                     raise UsageError(str(err)) from err
+                if config.impl != "jax":
+                    # Warp sizes one contact list for a vmapped call, and a unit vmaps its
+                    # seeds over the envs; the grid trains on the JAX implementation.
+                    raise UsageError(
+                        f"impl={config.impl!r}: the grid trains its seeds together under vmap, "
+                        "on impl 'jax' only; drop the setting (train one seed on Warp with "
+                        "python -m mjx_toolgym.train --impl warp)"
+                    )
                 unit_dir = runs_dir / unit_name(tool, anchor, moving, args.tag)
                 if args.eval_only:
                     done = finished_record(unit_dir)

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from mjx_toolgym.env import make_env
+from mjx_toolgym.env import MJX_IMPLS, check_warp_importable, make_env
 from mjx_toolgym.sac import losses, networks, replay
 from mjx_toolgym.tasks import CONTACT_SOLIMP, TOOLS, task_overrides
 
@@ -115,6 +115,9 @@ class TrainConfig:
         times each).
       xla_deterministic: ask XLA for deterministic GPU kernels (bit-identical GPU reruns;
         slower, see docs/RELIABILITY.md; the CPU is deterministic without it) (CLI only).
+      impl: the MJX implementation the envs run on (`env.MJX_IMPLS`): "jax", or "warp"
+        (MuJoCo Warp's kernels; needs warp-lang, trains on one device, not under a `vmap`
+        over seeds). The networks and the replay are JAX either way.
     """
 
     tool: str = "normal_wrench"
@@ -155,6 +158,7 @@ class TrainConfig:
     time_limit_s: float = 0.0
     devices: int = 0
     xla_deterministic: bool = False
+    impl: str = "jax"
 
     @property
     def num_epochs(self) -> int:
@@ -279,6 +283,14 @@ def make_train_config(**overrides: Any) -> TrainConfig:
         )
     if config.cuda_graphs not in CUDA_GRAPHS:
         _fail("cuda_graphs", config.cuda_graphs, f"choose one of {', '.join(CUDA_GRAPHS)}")
+    if config.impl not in MJX_IMPLS:
+        _fail("impl", config.impl, f"choose one of {', '.join(MJX_IMPLS)}")
+    if config.impl == "warp":
+        if config.devices > 1:
+            _fail("devices", config.devices, "impl 'warp' trains on one device; set devices=1")
+        problem = check_warp_importable()
+        if problem:
+            _fail("impl", config.impl, f"{problem}; or impl 'jax'")
     return config
 
 
@@ -459,8 +471,24 @@ def make_train_fns(config: TrainConfig, mesh: Any = None) -> TrainFns:
     from mjx_toolgym.sac import parallel
 
     constrain = parallel.batch_constraint(mesh)
-    env = make_env(config.tool, **task_overrides(config))
-    bare_env = env.unwrapped if hasattr(env, "unwrapped") else env.env
+    if config.impl == "warp" and mesh is not None and mesh.size > 1:
+        _fail("devices", mesh.size, "impl 'warp' trains on one device; set devices=1")
+    # MuJoCo Warp sizes one contact list for all the envs of a vmapped call, so the training
+    # envs and the held-out episodes each get an env built for their batch.
+    if config.impl == "warp":
+        env = make_env(
+            config.tool, impl="warp", warp_num_envs=config.num_envs, **task_overrides(config)
+        )
+        bare_env = make_env(
+            config.tool,
+            auto_reset=False,
+            impl="warp",
+            warp_num_envs=config.eval_episodes,
+            **task_overrides(config),
+        )
+    else:
+        env = make_env(config.tool, **task_overrides(config))
+        bare_env = env.unwrapped
     obs_size, action_size = env.observation_size, env.action_size
     nets = networks.make_networks(obs_size, action_size, config.hidden, config.critic_layout)
     actor_tx = optax.adam(config.actor_lr)
@@ -623,19 +651,35 @@ def make_train_fns(config: TrainConfig, mesh: Any = None) -> TrainFns:
 
     def evaluate(actor_params, normalizer, keys: jax.Array):
         """Deterministic policy on held-out episodes: success rate, final errors, length."""
+        if config.impl == "warp" and keys.shape[0] > config.eval_episodes:
+            _fail(
+                "keys",
+                keys.shape[0],
+                f"impl 'warp' evaluates at most eval_episodes={config.eval_episodes} episodes "
+                "per call (its contact list is sized for them); raise eval_episodes",
+            )
         start = jax.vmap(bare_env.reset)(keys)
+
+        def step_unless_ended(state, action, ended):
+            """One env's step; an ended episode keeps its last state (one env, under vmap)."""
+            stepped = bare_env.step(state, action)
+            kept = jax.tree_util.tree_map(
+                lambda new, old: jnp.where(ended, old, new),
+                stepped.replace(pipeline_state=None),
+                state.replace(pipeline_state=None),
+            )
+            # The physics state through `Data.where`: Warp's contact list is shared by the
+            # batch, so a per-leaf where would give it a per-env axis.
+            return kept.replace(
+                pipeline_state=stepped.pipeline_state.where(ended, state.pipeline_state)
+            ), stepped.done
 
         def body(carry, _):
             state, ended, length = carry
             action = policy(actor_params, normalizer, state.obs)
-            stepped = jax.vmap(bare_env.step)(state, action)
-            state = jax.tree_util.tree_map(
-                lambda new, old: jnp.where(ended.reshape(-1, *([1] * (new.ndim - 1))), old, new),
-                stepped,
-                state,
-            )
+            state, stepped_done = jax.vmap(step_unless_ended)(state, action, ended)
             length = length + (1 - ended)
-            return (state, ended | (stepped.done > 0), length), None
+            return (state, ended | (stepped_done > 0), length), None
 
         init_carry = (start, jnp.zeros(keys.shape[0], bool), jnp.zeros(keys.shape[0]))
         (final, _, length), _ = jax.lax.scan(body, init_carry, None, config.episode_length)
