@@ -436,7 +436,7 @@ def bench_classic(tool: str, steps: int, procs: int, substeps: int) -> dict[str,
     return {"procs": procs, "steps": procs * steps, **_rates(procs * steps, end - start, substeps)}
 
 
-VARIANT_FIELDS = ("update_order", "learn_gate", "critic_layout", "cuda_graphs")
+VARIANT_FIELDS = ("update_order", "learn_gate", "critic_layout", "cuda_graphs", "impl")
 """`TrainConfig` fields that `--train-variant` may change: how the step is built, not what
 it learns."""
 
