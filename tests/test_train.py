@@ -183,6 +183,17 @@ def test_training_on_warp_follows_training_on_jax(tmp_path):
         _train_cmd(run_dir, "--resume"), env=_env(), capture_output=True, text=True, timeout=900
     )
     assert switched.returncode == 2 and "impl='jax' differs" in switched.stderr
+    # All of a machine's devices (devices=0), when it has several: one line, nothing written.
+    several = {**_env(), "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
+    many = subprocess.run(
+        _train_cmd(tmp_path / "two", "--impl", "warp"),
+        env=several,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert many.returncode == 2 and "gives 2 devices: impl 'warp' trains on one" in many.stderr
+    assert not (tmp_path / "two").exists()
 
 
 @pytest.mark.parametrize("cuda_graphs", sorted(trainer.CUDA_GRAPHS))
