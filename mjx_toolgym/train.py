@@ -341,12 +341,7 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
     parallel.maybe_initialize_distributed()
     try:
         mesh = parallel.make_mesh(config.devices)
-        parallel.check_divisible(config, mesh.size)
-        if config.impl == "warp" and mesh.size > 1:  # devices=0 on a machine of several
-            raise ValueError(
-                f"devices={config.devices!r} gives {mesh.size} devices: impl 'warp' trains on "
-                "one device; set devices=1"
-            )
+        parallel.check_mesh_fits(config, mesh.size)
     except ValueError as err:
         raise UsageError(str(err)) from err
     device = jax.devices()[0]

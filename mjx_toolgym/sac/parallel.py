@@ -58,13 +58,19 @@ def make_mesh(num_devices: int = 0) -> Mesh:
     return Mesh(np.asarray(devices[:count]), (DATA_AXIS,))
 
 
-def check_divisible(config: Any, num_devices: int) -> None:
-    """Refuses sizes the data axis cannot split evenly.
+def check_mesh_fits(config: Any, num_devices: int) -> None:
+    """Refuses a config that cannot train on a mesh of `num_devices`.
 
     Raises:
       ValueError: num_envs, batch_size or buffer_capacity is not a multiple of the device
-        count; the message names the field and the nearest valid value.
+        count (the message names the field and the nearest valid value), or impl "warp" on
+        more than one device (Warp's contact list is shared by the batch, not split).
     """
+    if config.impl == "warp" and num_devices > 1:
+        raise ValueError(
+            f"devices={config.devices!r} gives {num_devices} devices: impl 'warp' trains on "
+            "one device; set devices=1"
+        )
     for name in ("num_envs", "batch_size", "buffer_capacity"):
         value = getattr(config, name)
         if value % num_devices:

@@ -471,8 +471,8 @@ def make_train_fns(config: TrainConfig, mesh: Any = None) -> TrainFns:
     from mjx_toolgym.sac import parallel
 
     constrain = parallel.batch_constraint(mesh)
-    if config.impl == "warp" and mesh is not None and mesh.size > 1:
-        _fail("devices", mesh.size, "impl 'warp' trains on one device; set devices=1")
+    if mesh is not None:
+        parallel.check_mesh_fits(config, mesh.size)
     # MuJoCo Warp sizes one contact list for all the envs of a vmapped call, so the training
     # envs and the held-out episodes each get an env built for their batch.
     if config.impl == "warp":
