@@ -251,14 +251,25 @@ def brax_epoch_module(tool: str, settings: dict[str, Any]) -> Path:
         num_timesteps=bench._brax_timesteps(settings, 1),
         num_evals=2,
     )
-    epochs = []
+    physics = {}
     for path in sorted(_optimised_modules() - before):
         tree = control_tree(*parse_computations(path.read_text()))
-        if _has_cholesky(tree) and _has_gradient_loop(tree, settings["grad_steps_per_env_step"]):
-            epochs.append(path)
-    if len(epochs) != 1:
-        raise RuntimeError(f"expected one brax training epoch module in {_DUMP_DIR}: {epochs}")
-    return epochs[0]
+        if _has_cholesky(tree):
+            physics[path] = tree
+    epochs = [
+        path
+        for path, tree in physics.items()
+        if _has_gradient_loop(tree, settings["grad_steps_per_env_step"])
+    ]
+    if len(epochs) == 1:
+        return epochs[0]
+    if not physics:
+        raise RuntimeError(f"no module with the physics' Cholesky among brax's in {_DUMP_DIR}")
+    # XLA may unroll the gradient-step loop; the epoch is then the physics module with the
+    # most GEMMs (the only one that differentiates the networks).
+    fallback = max(physics, key=lambda path: _subtree_gemms(physics[path]))
+    print(f"brax's epoch: no single gradient-step loop found; took {fallback.name} (most GEMMs)")
+    return fallback
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -274,11 +285,12 @@ def main(argv: list[str] | None = None) -> None:
         "device": {"platform": device.platform, "device_kind": device.device_kind},
         "settings": settings,
         "command": " ".join(["python docs/diagnostics/epoch_hlo.py", *sys.argv[1:]]),
-        "project": _summary(project_epoch_module(args.tool, settings)),
-        "brax": _summary(brax_epoch_module(args.tool, settings)),
     }
     own.out.parent.mkdir(parents=True, exist_ok=True)
-    own.out.write_text(json.dumps(record, indent=2) + "\n")
+    # Each trainer's tree is written as soon as it is read, so a run cut off keeps the first.
+    for trainer, module in (("project", project_epoch_module), ("brax", brax_epoch_module)):
+        record[trainer] = _summary(module(args.tool, settings))
+        own.out.write_text(json.dumps(record, indent=2) + "\n")
     for trainer in ("project", "brax"):
         row = record[trainer]
         print(f"{trainer} ({row['module']}): {row['host_driven_loops']} host-driven loops")
