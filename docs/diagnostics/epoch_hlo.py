@@ -69,8 +69,9 @@ def parse_computations(text: str) -> tuple[dict[str, list[str]], str]:
 
 
 def _op_name(line: str) -> str:
-    # Tuple-typed results hold spaces and parentheses in their type; the op is the word
-    # before the first "(" that follows the type, so search after the last ") " of the type.
+    # Tuple-typed results hold spaces in their type, which the first pattern cannot step
+    # over; the fallback takes the first word that follows a ")" and opens a "(" (the op
+    # after the tuple type's closing parenthesis).
     match = _OP.search(line)
     if match is None:
         match = re.search(r"\)\s+([\w\-]+)\(", line)
@@ -187,9 +188,11 @@ def _module_name(path: Path) -> str:
     return path.name.split(".", 1)[1].split(".")[0]
 
 
-def _summary(path: Path) -> dict[str, Any]:
-    computations, entry = parse_computations(path.read_text())
-    tree = control_tree(computations, entry)
+def _read_tree(path: Path) -> dict[str, Any]:
+    return control_tree(*parse_computations(path.read_text()))
+
+
+def _summary(path: Path, tree: dict[str, Any]) -> dict[str, Any]:
     return {
         "module": _module_name(path),
         "host_driven_loops": host_driven_loops(tree),
@@ -198,8 +201,8 @@ def _summary(path: Path) -> dict[str, Any]:
     }
 
 
-def project_epoch_module(tool: str, settings: dict[str, Any]) -> Path:
-    """Compiles the project's epoch as the bench builds it; returns its dumped HLO file."""
+def project_epoch_module(tool: str, settings: dict[str, Any]) -> tuple[Path, dict[str, Any]]:
+    """Compiles the project's epoch as the bench builds it; returns its HLO file and tree."""
     before = _optimised_modules()
     config, fns, epoch_fn = bench._project_build(tool, settings, None)
     state = jax.jit(fns.init)(jax.random.PRNGKey(config.seed))
@@ -207,7 +210,7 @@ def project_epoch_module(tool: str, settings: dict[str, Any]) -> Path:
     epochs = [p for p in _optimised_modules() - before if _module_name(p) == "jit_epoch"]
     if len(epochs) != 1:
         raise RuntimeError(f"expected one jit_epoch module in {_DUMP_DIR}, found {epochs}")
-    return epochs[0]
+    return epochs[0], _read_tree(epochs[0])
 
 
 def _has_cholesky(tree: dict[str, Any]) -> bool:
@@ -241,8 +244,8 @@ def _subtree_gemms(tree: dict[str, Any]) -> int:
     return tree["gemms"] + sum(_subtree_gemms(body) for body in _bodies(tree))
 
 
-def brax_epoch_module(tool: str, settings: dict[str, Any]) -> Path:
-    """Runs brax's SAC for one short epoch; returns its training epoch's dumped HLO file."""
+def brax_epoch_module(tool: str, settings: dict[str, Any]) -> tuple[Path, dict[str, Any]]:
+    """Runs brax's SAC for one short epoch; returns its training epoch's HLO file and tree."""
     from mjx_toolgym import _brax_peer
 
     before = _optimised_modules()
@@ -253,7 +256,7 @@ def brax_epoch_module(tool: str, settings: dict[str, Any]) -> Path:
     )
     physics = {}
     for path in sorted(_optimised_modules() - before):
-        tree = control_tree(*parse_computations(path.read_text()))
+        tree = _read_tree(path)
         if _has_cholesky(tree):
             physics[path] = tree
     epochs = [
@@ -262,14 +265,14 @@ def brax_epoch_module(tool: str, settings: dict[str, Any]) -> Path:
         if _has_gradient_loop(tree, settings["grad_steps_per_env_step"])
     ]
     if len(epochs) == 1:
-        return epochs[0]
+        return epochs[0], physics[epochs[0]]
     if not physics:
         raise RuntimeError(f"no module with the physics' Cholesky among brax's in {_DUMP_DIR}")
     # XLA may unroll the gradient-step loop; the epoch is then the physics module with the
     # most GEMMs (the only one that differentiates the networks).
     fallback = max(physics, key=lambda path: _subtree_gemms(physics[path]))
     print(f"brax's epoch: no single gradient-step loop found; took {fallback.name} (most GEMMs)")
-    return fallback
+    return fallback, physics[fallback]
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -289,7 +292,7 @@ def main(argv: list[str] | None = None) -> None:
     own.out.parent.mkdir(parents=True, exist_ok=True)
     # Each trainer's tree is written as soon as it is read, so a run cut off keeps the first.
     for trainer, module in (("project", project_epoch_module), ("brax", brax_epoch_module)):
-        record[trainer] = _summary(module(args.tool, settings))
+        record[trainer] = _summary(*module(args.tool, settings))
         own.out.write_text(json.dumps(record, indent=2) + "\n")
     for trainer in ("project", "brax"):
         row = record[trainer]
