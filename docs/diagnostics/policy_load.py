@@ -24,8 +24,12 @@ the solver's load: MJX keeps no iteration count) and reports, over the steps aft
 warm-up and over the warm-up apart, `env_wrappers.load_summary` of them. `--cross` also runs
 each policy in the other env wrapper, to tell the policy's effect from the wrapper's.
 `--repeats R` also times each rollout (whole, warm-up included; median of R, alternating),
-as the cost of the load on this device. A diagnostic for docs/BENCHMARKS.md, not part of
-the product.
+as the cost of the load on this device. `--solver-trips` also counts, per control step, the
+trips of the solver's batched `while` loop (`solver_trips.py`: the sum over substeps of the
+batch's largest iteration count), which on a GPU is what the load costs: every trip reads
+the loop's predicate on the host. It patches the physics while the rollouts are traced, so
+it does not go with `--repeats`. A diagnostic for docs/BENCHMARKS.md, not part of the
+product.
 """
 
 from __future__ import annotations
@@ -55,6 +59,7 @@ from env_wrappers import (  # noqa: E402
     load_summary,
     report,
 )
+from solver_trips import counting_solver_trips, solver_trips  # noqa: E402
 
 
 def project_policy(tool: str, num_envs: int):
@@ -105,13 +110,17 @@ def load_rollout(
     warmup: int,
     steps: int,
     uniform_warmup: bool,
+    count_trips: bool = False,
 ):
-    """Jitted rollout of `policy` in one env wrapper: each step's active constraints.
+    """Jitted rollout of `policy` in one env wrapper: each step's active constraints (and
+    with `count_trips`, as `(active, trips)`, the solver loop's trips in that step; trace it
+    inside `counting_solver_trips()`).
 
     `uniform_warmup`: uniform random actions for the first `warmup` steps (the project's
     warm-up); otherwise the policy acts from the start (brax's prefill)."""
     act, normalizer, update = policy
     reset, step, _ = batched_env(env_kind, tool)
+    substeps = make_env(tool).config.substeps
 
     def run(key):
         reset_key, key = jax.random.split(key)
@@ -126,7 +135,11 @@ def load_rollout(
                 action = jnp.where(t < warmup, uniform, action)
             normalizer = update(normalizer, state.obs)
             state = step(state, action)
-            return (state, normalizer, key), active_constraints(state.pipeline_state)
+            active = active_constraints(state.pipeline_state)
+            if count_trips:
+                trips = solver_trips(state.pipeline_state, substeps)
+                return (state, normalizer, key), (active, trips)
+            return (state, normalizer, key), active
 
         carry = (state, normalizer, key)
         return jax.lax.scan(body, carry, jnp.arange(warmup + steps))[1]
@@ -142,6 +155,16 @@ def summarise(active: np.ndarray, warmup: int) -> dict[str, Any]:
     }
 
 
+def trips_summary(trips: np.ndarray, warmup: int) -> dict[str, Any]:
+    """The solver loop's trips per control step, after the warm-up and in it: mean, total."""
+
+    def part(values):
+        values = np.asarray(values, np.float64)
+        return {"mean_per_step": float(values.mean()), "total": int(values.sum())}
+
+    return {"policy": part(trips[warmup:]), "warmup": part(trips[:warmup]) if warmup else None}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tool", choices=TOOLS, default="normal_wrench")
@@ -152,10 +175,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--repeats", type=int, default=0, help="also time each rollout (median of R)"
     )
+    parser.add_argument(
+        "--solver-trips", action="store_true", help="also count the solver loop's trips"
+    )
     parser.add_argument("--out", type=Path)
     args = parser.parse_args(argv)
     if min(args.num_envs, args.steps) <= 0 or min(args.warmup_steps, args.repeats) < 0:
         parser.error("--num-envs, --steps must be positive; --warmup-steps, --repeats >= 0")
+    if args.solver_trips and args.repeats:
+        parser.error("--solver-trips patches the physics: time it without, drop --repeats")
     probe = make_env(args.tool)
     policies = {
         "project": project_policy(args.tool, args.num_envs),
@@ -175,9 +203,15 @@ def main(argv: list[str] | None = None) -> int:
             args.warmup_steps,
             args.steps,
             uniform_warmup=policy == "project",
+            count_trips=args.solver_trips,
         )
-        active = np.asarray(fn(jax.random.PRNGKey(0)))
-        rows[name] = summarise(active, args.warmup_steps)
+        if args.solver_trips:
+            with counting_solver_trips():
+                active, trips = fn(jax.random.PRNGKey(0))
+            rows[name] = summarise(np.asarray(active), args.warmup_steps)
+            rows[name]["solver_trips"] = trips_summary(np.asarray(trips), args.warmup_steps)
+        else:
+            rows[name] = summarise(np.asarray(fn(jax.random.PRNGKey(0))), args.warmup_steps)
         print(name, rows[name], flush=True)
     if args.repeats:
         for name, seconds in alternate_times(rollouts, args.repeats).items():
