@@ -49,7 +49,7 @@ from brax.training.agents.sac import networks as sac_networks
 from mjx_toolgym.bench import _project_config, parse_args, train_settings
 from mjx_toolgym.env import make_env
 from mjx_toolgym.sac import networks, trainer
-from mjx_toolgym.tasks import TOOLS
+from mjx_toolgym.tasks import TOOLS, make_task_config
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from env_wrappers import (  # noqa: E402
@@ -120,7 +120,7 @@ def load_rollout(
     warm-up); otherwise the policy acts from the start (brax's prefill)."""
     act, normalizer, update = policy
     reset, step, _ = batched_env(env_kind, tool)
-    substeps = make_env(tool).config.substeps
+    substeps = make_task_config().substeps  # the config make_env(tool) builds
 
     def run(key):
         reset_key, key = jax.random.split(key)

@@ -7,17 +7,19 @@ profiles: most of the host time of an epoch's physics). So the number of trips, 
 load, is what an env step's physics costs there. MJX counts each env's iterations in the
 solver's context but does not keep them (`Data._impl.solver_niter` stays 0).
 
-`counting_solver_trips()` patches, while it is open, two things:
+`counting_solver_trips()` patches, while it is open, two functions:
 - `jax.lax.while_loop`, so that the solver's loop (told by its `cond`'s name) also hands its
   final context's per-env iteration count to the caller in the same trace;
-- `ToolEnv._physics`, whose substep loop then packs each substep's count into
-  `Data._impl.solver_niter` (4 bits a substep: the models cap the solver at 8 iterations).
+- `mujoco.mjx.step`, which then shifts `Data._impl.solver_niter` (which MJX never writes)
+  left by 4 bits and puts its own solver count in the low 4 (the models cap the solver at
+  8 iterations). The env's physics is left as it is: after a control step of `substeps`
+  calls, the low `4 * substeps` bits hold that step's counts, one substep per 4 bits.
 
-Functions must be traced (jitted) inside the context. `solver_trips(data)` then reads, from
-a batch of envs after a control step, the batched loop's trips in that step: the sum over
-substeps of the batch's largest count. Envs that were reset in that step carry a fresh
-state's zero, so the count misses a worst env only where it ended its episode in that very
-step. A diagnostic for docs/BENCHMARKS.md, not part of the product.
+Functions must be traced (jitted) inside the context. `solver_trips(data, substeps)` then
+reads, from a batch of envs after a control step, the batched loop's trips in that step:
+the sum over substeps of the batch's largest count. Envs that were reset in that step carry
+a fresh state's zero, so the count misses a worst env only where it ended its episode in
+that very step. A diagnostic for docs/BENCHMARKS.md, not part of the product.
 """
 
 from __future__ import annotations
@@ -29,8 +31,6 @@ import jax
 import jax.numpy as jnp
 from mujoco import mjx
 
-from mjx_toolgym.env import ToolEnv
-
 _SOLVER_COND = "solve.<locals>.cond"
 """`__qualname__` of the `cond` that mujoco-mjx 3.17's solver passes to `while_loop`."""
 
@@ -40,9 +40,9 @@ _MASK = (1 << BITS_PER_SUBSTEP) - 1
 
 @contextlib.contextmanager
 def counting_solver_trips() -> Iterator[None]:
-    """While open, traced `ToolEnv` steps record each substep's solver iterations per env."""
+    """While open, traced `mjx.step` calls record their solver iterations per env."""
     original_while = jax.lax.while_loop
-    original_physics = ToolEnv._physics
+    original_step = mjx.step
     recorded: list[jax.Array] = []
 
     def while_loop(cond_fun, body_fun, init_val):
@@ -51,51 +51,40 @@ def counting_solver_trips() -> Iterator[None]:
             recorded.append(out.solver_niter)
         return out
 
-    def physics(self: ToolEnv, data: mjx.Data, ctrl: jax.Array, grasp: jax.Array):
-        substeps = self.config.substeps
-        if substeps * BITS_PER_SUBSTEP > 31:
+    def step(model: mjx.Model, data: mjx.Data) -> mjx.Data:
+        if model.opt.iterations > _MASK or model.opt.iterations < 2:
             raise ValueError(
-                f"substeps={substeps}: at most {31 // BITS_PER_SUBSTEP} fit the packed count"
-            )
-        if self.mjx_model.opt.iterations > _MASK or self.mjx_model.opt.iterations < 2:
-            raise ValueError(
-                f"opt.iterations={self.mjx_model.opt.iterations}: the count needs 2..{_MASK}"
+                f"opt.iterations={model.opt.iterations}: the count needs 2..{_MASK}"
                 " (one iteration runs no loop)"
             )
-        model = self._model_for(grasp)
-
-        def substep(index, carry):
-            step_data, packed = carry
-            # Only this substep's loop counts: resets' forward passes (`reset_to`) run the
-            # solver too, outside any substep.
-            start = len(recorded)
-            step_data = mjx.step(model, step_data)
-            counts = recorded[start:]
-            del recorded[start:]
-            if len(counts) != 1:
-                raise RuntimeError(f"expected one solver loop per substep, saw {len(counts)}")
-            count = counts[0].astype(jnp.int32)
-            return step_data, packed | (count << (BITS_PER_SUBSTEP * index))
-
-        data, packed = jax.lax.fori_loop(
-            0, substeps, substep, (data.replace(ctrl=ctrl), jnp.zeros((), jnp.int32))
-        )
+        # Only this step's loop counts: resets' forward passes (`reset_to`) run the solver
+        # too, outside any step.
+        start = len(recorded)
+        stepped = original_step(model, data)
+        counts = recorded[start:]
+        del recorded[start:]
+        if len(counts) != 1:
+            raise RuntimeError(f"expected one solver loop per substep, saw {len(counts)}")
         niter = data._impl.solver_niter
-        packed = packed.reshape(niter.shape).astype(niter.dtype)
-        return data.tree_replace({"_impl.solver_niter": packed})
+        packed = (niter << BITS_PER_SUBSTEP) | counts[0].astype(niter.dtype)
+        return stepped.tree_replace({"_impl.solver_niter": packed})
 
     jax.lax.while_loop = while_loop
-    ToolEnv._physics = physics
+    mjx.step = step
     try:
         yield
     finally:
         recorded.clear()
         jax.lax.while_loop = original_while
-        ToolEnv._physics = original_physics
+        mjx.step = original_step
 
 
 def solver_trips(data: mjx.Data, substeps: int) -> jax.Array:
     """The batched solver loop's trips in one control step of a batch `data` (envs first)."""
+    if substeps * BITS_PER_SUBSTEP > 31:
+        raise ValueError(
+            f"substeps={substeps}: at most {31 // BITS_PER_SUBSTEP} fit the packed count"
+        )
     packed = data._impl.solver_niter.reshape(data.qpos.shape[0])
     shifts = BITS_PER_SUBSTEP * jnp.arange(substeps)
     per_substep = (packed[:, None] >> shifts) & _MASK  # (envs, substeps)
