@@ -12,7 +12,11 @@ it measured, and prints the Markdown table at the end.
 
 With `--train`, also the training throughput of the project's SAC and of brax's SAC on the
 same env, side by side in this process, with matched settings (envs, batch, gradient steps
-per env step, network sizes, learning rate, discount):
+per env step, network sizes, learning rate, discount, seed). The seed matters beyond
+noise: it sets each trainer's initial policy, and how often that policy presses the tool
+into the head sets how long MJX's constraint solver runs (docs/BENCHMARKS.md, seventeenth
+session), so a frozen comparison (`--train-lr 1e-9`) is best read over several
+`--train-seed`s:
 
     python -m mjx_toolgym.bench --train --train-envs 256 --train-batch 256 --train-utd 8
 
@@ -207,6 +211,12 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         "--train-lr", type=_positive_float, default=d.actor_lr, help="actor and critic lr"
     )
     train.add_argument("--train-discount", type=_discount, default=d.discount)
+    train.add_argument(
+        "--train-seed",
+        type=_non_negative_int,
+        default=d.seed,
+        help="both trainers' seed (the initial policy, and so the physics' load: BENCHMARKS)",
+    )
     train.add_argument(
         "--train-learning-starts",
         type=_non_negative_int,
@@ -473,6 +483,7 @@ def train_settings(args: argparse.Namespace) -> dict[str, Any]:
         "hidden": list(args.train_hidden),
         "lr": args.train_lr,
         "discount": args.train_discount,
+        "seed": args.train_seed,
         "learning_starts": args.train_learning_starts,
         "eval_envs": args.train_eval_envs,
         "episode_length": TrainConfig().episode_length,
@@ -531,6 +542,7 @@ def _project_config(
         actor_lr=settings["lr"],
         critic_lr=settings["lr"],
         discount=settings["discount"],
+        seed=settings["seed"],
         warmup_steps=settings["learning_starts"],
         learning_starts=settings["learning_starts"],
         buffer_capacity=settings["buffer_capacity"],
@@ -630,6 +642,7 @@ def _brax_kwargs(tool: str, settings: dict[str, Any]) -> dict[str, Any]:
         "hidden": tuple(settings["hidden"]),
         "lr": settings["lr"],
         "discount": settings["discount"],
+        "seed": settings["seed"],
         "episode_length": settings["episode_length"],
         "num_eval_envs": settings["eval_envs"],
         "min_replay_size": settings["learning_starts"],

@@ -162,6 +162,17 @@ def test_variants_are_the_default_then_each_named_build_once():
     assert only["variants"] == [{"update_order": "simultaneous"}]
 
 
+def test_the_seed_reaches_both_trainers():
+    # The seed sets each initial policy, and with it the physics' load (BENCHMARKS): both
+    # trainers must get the same one.
+    settings = bench.train_settings(bench.parse_args(["--train", "--train-seed", "3"]))
+    assert settings["seed"] == 3
+    assert bench._project_config("normal_wrench", settings).seed == 3
+    assert bench._brax_kwargs("normal_wrench", settings)["seed"] == 3
+    default = bench.train_settings(bench.parse_args(["--train"]))
+    assert default["seed"] == bench.TrainConfig().seed
+
+
 @pytest.mark.parametrize(
     "variant, message",
     [
@@ -211,6 +222,7 @@ def test_threshold_only_run_skips_throughput_and_stops_on_time(tmp_path, monkeyp
         (["--train", "--train-success-threshold", "2", "--train-seconds", "5"], "--train-suc"),
         (["--train", "--train-batch", "16", "--train-learning-starts", "8"], "--train-lea"),
         (["--train", "--train-update-order", "parallel"], "--train-update-order"),
+        (["--train", "--train-seed", "-1"], "--train-seed"),
     ],
 )
 def test_bad_train_input_exits_2_naming_the_flag(argv, flag, capsys):

@@ -1,7 +1,7 @@
 """Do the bench's two frozen trainers meet the same physics? Count their active contacts.
 
     python docs/diagnostics/policy_load.py [--tool T] [--num-envs N] [--warmup-steps W]
-        [--steps S] [--cross] [--out FILE]
+        [--steps S] [--cross] [--project-std S] [--repeats R | --solver-trips] [--out FILE]
 
 The bench's frozen comparison (`--train-lr 1e-9`) holds each trainer's policy at its own
 initialisation, and calls what is left of the gap between them the pipeline's. But MJX's
@@ -23,6 +23,8 @@ constraint rows per env after the last physics substep (`env_wrappers.active_con
 the solver's load: MJX keeps no iteration count) and reports, over the steps after the
 warm-up and over the warm-up apart, `env_wrappers.load_summary` of them. `--cross` also runs
 each policy in the other env wrapper, to tell the policy's effect from the wrapper's.
+`--project-std S` adds the project's actor with its std replaced by the constant S (its
+mean kept), to tell the initial noise's effect from the mean's (brax's initial std is 0.69).
 `--repeats R` also times each rollout (whole, warm-up included; median of R, alternating),
 as the cost of the load on this device. `--solver-trips` also counts, per control step, the
 trips of the solver's batched `while` loop (`solver_trips.py`: the sum over substeps of the
@@ -35,6 +37,7 @@ product.
 from __future__ import annotations
 
 import argparse
+import functools
 import statistics
 import sys
 from pathlib import Path
@@ -62,44 +65,60 @@ from env_wrappers import (  # noqa: E402
 from solver_trips import counting_solver_trips, solver_trips  # noqa: E402
 
 
-def project_policy(tool: str, num_envs: int):
-    """(act, init_normalizer, update) of the project's freshly initialised actor."""
+def project_policy(tool: str, num_envs: int, std: float | None = None):
+    """`make_params(seed)` and `(act, update)` of the project's freshly initialised actor.
+
+    `make_params(seed)` gives `(actor_params, normalizer)` as `make_train_fns(...).init`
+    makes them with that seed (the bench's: `TrainConfig.seed`, 0). `std`: if given, the
+    Gaussian's standard deviation is this constant instead of the actor's own (its mean is
+    kept), to tell the initial noise's effect on the load apart."""
     argv = ["--train", "--train-envs", str(num_envs), "--train-batch", str(num_envs)]
     config = _project_config(tool, train_settings(parse_args(argv)))
     fns = trainer.make_train_fns(config)
-    state = jax.jit(fns.init)(jax.random.PRNGKey(config.seed))
+    init = jax.jit(fns.init)
     nets = networks.make_networks(
         fns.env.observation_size, fns.env.action_size, config.hidden, config.critic_layout
     )
 
-    def act(normalizer, obs, key):
+    def make_params(seed: int):
+        state = init(jax.random.PRNGKey(seed))
+        return state.actor_params, state.normalizer
+
+    def act(actor_params, normalizer, obs, key):
         obs = networks.normalize(normalizer, obs)
-        return networks.sample_action(state.actor_params, nets.actor, obs, key)[0]
+        if std is None:
+            return networks.sample_action(actor_params, nets.actor, obs, key)[0]
+        mean, _ = nets.actor.apply(actor_params, obs)
+        return jnp.tanh(mean + std * jax.random.normal(key, mean.shape, mean.dtype))
 
-    return act, state.normalizer, networks.update_normalizer
+    return make_params, (act, networks.update_normalizer)
 
 
-def brax_policy(obs_size: int, action_size: int, hidden=(256, 256), seed: int = 0):
-    """(act, init_normalizer, update) of brax's SAC policy as its `train` initialises it."""
+def brax_policy(obs_size: int, action_size: int, hidden=(256, 256)):
+    """`make_params(seed)` and `(act, update)` of brax's SAC policy as its `train`
+    initialises it with that seed."""
     sac_network = sac_networks.make_sac_networks(
         observation_size=obs_size,
         action_size=action_size,
         preprocess_observations_fn=running_statistics.normalize,
         hidden_layer_sizes=tuple(hidden),
     )
-    # brax 0.14.2's sac.train: rng, key = split(PRNGKey(seed)); global_key, _ = split(rng);
-    # key_policy, _ = split(global_key); policy_network.init(key_policy).
-    rng, _ = jax.random.split(jax.random.PRNGKey(seed))
-    global_key, _ = jax.random.split(rng)
-    key_policy, _ = jax.random.split(global_key)
-    policy_params = sac_network.policy_network.init(key_policy)
     make_policy = sac_networks.make_inference_fn(sac_network)
-    normalizer = running_statistics.init_state(specs.Array((obs_size,), jnp.dtype("float32")))
 
-    def act(normalizer, obs, key):
+    def make_params(seed: int):
+        # brax 0.14.2's sac.train: rng, key = split(PRNGKey(seed)); global_key, _ =
+        # split(rng); key_policy, _ = split(global_key); policy_network.init(key_policy).
+        rng, _ = jax.random.split(jax.random.PRNGKey(seed))
+        global_key, _ = jax.random.split(rng)
+        key_policy, _ = jax.random.split(global_key)
+        policy_params = sac_network.policy_network.init(key_policy)
+        spec = specs.Array((obs_size,), jnp.dtype("float32"))
+        return policy_params, running_statistics.init_state(spec)
+
+    def act(policy_params, normalizer, obs, key):
         return make_policy((normalizer, policy_params), deterministic=False)(obs, key)[0]
 
-    return act, normalizer, running_statistics.update
+    return make_params, (act, running_statistics.update)
 
 
 def load_rollout(
@@ -112,24 +131,24 @@ def load_rollout(
     uniform_warmup: bool,
     count_trips: bool = False,
 ):
-    """Jitted rollout of `policy` in one env wrapper: each step's active constraints (and
-    with `count_trips`, as `(active, trips)`, the solver loop's trips in that step; trace it
-    inside `counting_solver_trips()`).
+    """Jitted rollout `run(params, normalizer, key)` of `policy` (`(act, update)`) in one env
+    wrapper: each step's active constraints (and with `count_trips`, as `(active, trips)`,
+    the solver loop's trips in that step; trace it inside `counting_solver_trips()`).
 
     `uniform_warmup`: uniform random actions for the first `warmup` steps (the project's
     warm-up); otherwise the policy acts from the start (brax's prefill)."""
-    act, normalizer, update = policy
+    act, update = policy
     reset, step, _ = batched_env(env_kind, tool)
     substeps = make_task_config().substeps  # the config make_env(tool) builds
 
-    def run(key):
+    def run(params, normalizer, key):
         reset_key, key = jax.random.split(key)
         state = reset(jax.random.split(reset_key, num_envs))
 
         def body(carry, t):
             state, normalizer, key = carry
             key, action_key = jax.random.split(key)
-            action = act(normalizer, state.obs, action_key)
+            action = act(params, normalizer, state.obs, action_key)
             if uniform_warmup:
                 uniform = jax.random.uniform(action_key, action.shape, minval=-1, maxval=1)
                 action = jnp.where(t < warmup, uniform, action)
@@ -165,6 +184,19 @@ def trips_summary(trips: np.ndarray, warmup: int) -> dict[str, Any]:
     return {"policy": part(trips[warmup:]), "warmup": part(trips[:warmup]) if warmup else None}
 
 
+def _seeds(text: str) -> list[int]:
+    """Parses `--seeds`' comma-separated non-negative integers."""
+    try:
+        seeds = [int(part) for part in text.split(",")]
+    except ValueError:
+        seeds = []
+    if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: give distinct non-negative integers separated by commas, e.g. 0,1,2"
+        )
+    return seeds
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tool", choices=TOOLS, default="normal_wrench")
@@ -178,41 +210,65 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--solver-trips", action="store_true", help="also count the solver loop's trips"
     )
+    parser.add_argument(
+        "--project-std",
+        type=float,
+        help="also run the project's actor with this constant action std (brax's: 0.69)",
+    )
+    parser.add_argument(
+        "--seeds",
+        type=_seeds,
+        default=[0],
+        help="comma-separated trainer seeds, each policy initialised with each (bench: 0)",
+    )
     parser.add_argument("--out", type=Path)
     args = parser.parse_args(argv)
     if min(args.num_envs, args.steps) <= 0 or min(args.warmup_steps, args.repeats) < 0:
         parser.error("--num-envs, --steps must be positive; --warmup-steps, --repeats >= 0")
     if args.solver_trips and args.repeats:
         parser.error("--solver-trips patches the physics: time it without, drop --repeats")
+    if args.project_std is not None and not args.project_std > 0:
+        parser.error(f"--project-std {args.project_std}: must be a positive std, e.g. 0.69")
     probe = make_env(args.tool)
     policies = {
         "project": project_policy(args.tool, args.num_envs),
         "brax": brax_policy(probe.observation_size, probe.action_size),
     }
     pairs = [("project", "project"), ("brax", "brax")]
+    if args.project_std is not None:
+        std_name = f"project_std{args.project_std:g}"
+        policies[std_name] = project_policy(args.tool, args.num_envs, args.project_std)
+        pairs.insert(1, (std_name, "project"))
     if args.cross:
         pairs += [("brax", "project"), ("project", "brax")]
     rows, rollouts = {}, {}
     for policy, env_kind in pairs:
-        name = f"{policy}_policy_in_{env_kind}_env"
-        rollouts[name] = fn = load_rollout(
+        make_params, act_update = policies[policy]
+        # One compile per pair: the seed's parameters are arguments, not constants.
+        fn = load_rollout(
             env_kind,
-            policies[policy],
+            act_update,
             args.tool,
             args.num_envs,
             args.warmup_steps,
             args.steps,
-            uniform_warmup=policy == "project",
+            uniform_warmup=policy.startswith("project"),
             count_trips=args.solver_trips,
         )
-        if args.solver_trips:
-            with counting_solver_trips():
-                active, trips = fn(jax.random.PRNGKey(0))
-            rows[name] = summarise(np.asarray(active), args.warmup_steps)
-            rows[name]["solver_trips"] = trips_summary(np.asarray(trips), args.warmup_steps)
-        else:
-            rows[name] = summarise(np.asarray(fn(jax.random.PRNGKey(0))), args.warmup_steps)
-        print(name, rows[name], flush=True)
+        for seed in args.seeds:
+            name = f"{policy}_policy_in_{env_kind}_env"
+            if args.seeds != [0]:
+                name += f"_seed{seed}"
+            # The rollout's own key is the seed's too, as each trainer's envs follow its seed.
+            rollouts[name] = run = functools.partial(fn, *make_params(seed))
+            if args.solver_trips:
+                with counting_solver_trips():
+                    active, trips = run(jax.random.PRNGKey(seed))
+                rows[name] = summarise(np.asarray(active), args.warmup_steps)
+                rows[name]["solver_trips"] = trips_summary(np.asarray(trips), args.warmup_steps)
+            else:
+                rows[name] = summarise(np.asarray(run(jax.random.PRNGKey(seed))), args.warmup_steps)
+            print(name, rows[name], flush=True)
     if args.repeats:
         for name, seconds in alternate_times(rollouts, args.repeats).items():
             rows[name]["rollout_s"] = statistics.median(seconds)
@@ -221,6 +277,8 @@ def main(argv: list[str] | None = None) -> int:
         "num_envs": args.num_envs,
         "warmup_steps": args.warmup_steps,
         "steps": args.steps,
+        "project_std": args.project_std,
+        "seeds": args.seeds,
         "active_constraints": rows,
     }
     report(result, args.out)
