@@ -829,7 +829,7 @@ def train_table(train: dict[str, Any]) -> list[str]:
         f"Training: {cfg['num_envs']} envs, batch {cfg['batch_size']}, "
         f"{cfg['grad_steps_per_env_step']} gradient steps per env step, hidden {cfg['hidden']}, "
         f"lr {cfg['lr']:g}, discount {cfg['discount']:g}, epochs of {cfg['steps_per_epoch']} "
-        f"env steps ({cfg['timed_epochs']} timed)",
+        f"env steps ({cfg['timed_epochs']} timed), seed {cfg.get('seed', 0)}",
     ]
     if any(key.startswith("project") for key in train):
         lines += [

@@ -86,6 +86,7 @@ def test_small_run_writes_env_and_both_trainers(tmp_path, monkeypatch):
     assert "time_to_threshold" not in train
     table = (tmp_path / "bench_normal_wrench_jax.md").read_text()
     assert "| project SAC |" in table and "| brax SAC |" in table
+    assert "(2 timed), seed 0" in table
     assert "| MJX env (auto-reset) | 2 |" in table
 
 

@@ -1,7 +1,8 @@
 """Do the bench's two frozen trainers meet the same physics? Count their active contacts.
 
     python docs/diagnostics/policy_load.py [--tool T] [--num-envs N] [--warmup-steps W]
-        [--steps S] [--cross] [--project-std S] [--repeats R | --solver-trips] [--out FILE]
+        [--steps S] [--cross] [--seeds 0,1,..] [--project-std S]
+        [--repeats R | --solver-trips] [--out FILE]
 
 The bench's frozen comparison (`--train-lr 1e-9`) holds each trainer's policy at its own
 initialisation, and calls what is left of the gap between them the pipeline's. But MJX's
@@ -10,11 +11,11 @@ batch's slowest env, and how many that is depends on how the tools press on the 
 that is, on the policy. Two differently initialised policies may load the physics
 differently. This replays, on any device, what each trainer's envs meet in the bench:
 
-- `project`: the project's actor as `make_train_fns(...).init(PRNGKey(0))` makes it (the
+- `project`: the project's actor as `make_train_fns(...).init(PRNGKey(seed))` makes it (the
   bench's config), acting in `make_env(tool)` (the auto-reset env training uses): uniform
   random actions for the warm-up, as `warmup_steps` does, then tanh-Gaussian samples;
 - `brax`: brax's policy network initialised as `brax.training.agents.sac.train` does with
-  seed 0 (the same key splits, network factory and sizes as `_brax_peer`), acting in the
+  the same seed (the same key splits, network factory and sizes as `_brax_peer`), acting in the
   env as brax wraps it; brax prefills its buffer with that policy, not uniform actions.
 
 Both update their observation normaliser from every step's observations, as the trainers
@@ -23,8 +24,12 @@ constraint rows per env after the last physics substep (`env_wrappers.active_con
 the solver's load: MJX keeps no iteration count) and reports, over the steps after the
 warm-up and over the warm-up apart, `env_wrappers.load_summary` of them. `--cross` also runs
 each policy in the other env wrapper, to tell the policy's effect from the wrapper's.
-`--project-std S` adds the project's actor with its std replaced by the constant S (its
-mean kept), to tell the initial noise's effect from the mean's (brax's initial std is 0.69).
+`--seeds 0,1,2` initialises each policy with each trainer seed (one compile per policy:
+the seed's parameters are arguments); each row also records `initial_mode_action`, the
+policy's deterministic action over 256 reset states, whose z part (third) decides how
+often the tools press on the heads. `--project-std S` adds the project's actor with its
+std replaced by the constant S (its mean kept), to tell the initial noise's effect from the
+mean's (brax's initial std is 0.69).
 `--repeats R` also times each rollout (whole, warm-up included; median of R, alternating),
 as the cost of the load on this device. `--solver-trips` also counts, per control step, the
 trips of the solver's batched `while` loop (`solver_trips.py`: the sum over substeps of the
@@ -66,7 +71,7 @@ from solver_trips import counting_solver_trips, solver_trips  # noqa: E402
 
 
 def project_policy(tool: str, num_envs: int, std: float | None = None):
-    """`make_params(seed)` and `(act, update)` of the project's freshly initialised actor.
+    """`make_params(seed)` and `(act, update, mode)` of the project's freshly initialised actor.
 
     `make_params(seed)` gives `(actor_params, normalizer)` as `make_train_fns(...).init`
     makes them with that seed (the bench's: `TrainConfig.seed`, 0). `std`: if given, the
@@ -91,11 +96,14 @@ def project_policy(tool: str, num_envs: int, std: float | None = None):
         mean, _ = nets.actor.apply(actor_params, obs)
         return jnp.tanh(mean + std * jax.random.normal(key, mean.shape, mean.dtype))
 
-    return make_params, (act, networks.update_normalizer)
+    def mode(actor_params, normalizer, obs):
+        return jnp.tanh(nets.actor.apply(actor_params, networks.normalize(normalizer, obs))[0])
+
+    return make_params, (act, networks.update_normalizer, mode)
 
 
 def brax_policy(obs_size: int, action_size: int, hidden=(256, 256)):
-    """`make_params(seed)` and `(act, update)` of brax's SAC policy as its `train`
+    """`make_params(seed)` and `(act, update, mode)` of brax's SAC policy as its `train`
     initialises it with that seed."""
     sac_network = sac_networks.make_sac_networks(
         observation_size=obs_size,
@@ -118,7 +126,10 @@ def brax_policy(obs_size: int, action_size: int, hidden=(256, 256)):
     def act(policy_params, normalizer, obs, key):
         return make_policy((normalizer, policy_params), deterministic=False)(obs, key)[0]
 
-    return make_params, (act, running_statistics.update)
+    def mode(policy_params, normalizer, obs):
+        return make_policy((normalizer, policy_params), deterministic=True)(obs, None)[0]
+
+    return make_params, (act, running_statistics.update, mode)
 
 
 def load_rollout(
@@ -131,13 +142,13 @@ def load_rollout(
     uniform_warmup: bool,
     count_trips: bool = False,
 ):
-    """Jitted rollout `run(params, normalizer, key)` of `policy` (`(act, update)`) in one env
+    """Jitted rollout `run(params, normalizer, key)` of `policy` (`(act, update, mode)`) in one env
     wrapper: each step's active constraints (and with `count_trips`, as `(active, trips)`,
     the solver loop's trips in that step; trace it inside `counting_solver_trips()`).
 
     `uniform_warmup`: uniform random actions for the first `warmup` steps (the project's
     warm-up); otherwise the policy acts from the start (brax's prefill)."""
-    act, update = policy
+    act, update, _ = policy
     reset, step, _ = batched_env(env_kind, tool)
     substeps = make_task_config().substeps  # the config make_env(tool) builds
 
@@ -164,6 +175,16 @@ def load_rollout(
         return jax.lax.scan(body, carry, jnp.arange(warmup + steps))[1]
 
     return jax.jit(run)
+
+
+def initial_mode(env_kind: str, policy, params, normalizer, tool: str, seed: int) -> list:
+    """The policy's deterministic action averaged over 256 reset states (after one
+    normaliser update): the direction its initialisation pushes the tools in."""
+    _, update, mode = policy
+    reset, _, _ = batched_env(env_kind, tool)
+    obs = jax.jit(reset)(jax.random.split(jax.random.PRNGKey(seed), 256)).obs
+    action = mode(params, update(normalizer, obs), obs)
+    return [round(float(x), 4) for x in np.asarray(action.mean(axis=0))]
 
 
 def summarise(active: np.ndarray, warmup: int) -> dict[str, Any]:
@@ -260,7 +281,8 @@ def main(argv: list[str] | None = None) -> int:
             if args.seeds != [0]:
                 name += f"_seed{seed}"
             # The rollout's own key is the seed's too, as each trainer's envs follow its seed.
-            rollouts[name] = run = functools.partial(fn, *make_params(seed))
+            params = make_params(seed)
+            rollouts[name] = run = functools.partial(fn, *params)
             if args.solver_trips:
                 with counting_solver_trips():
                     active, trips = run(jax.random.PRNGKey(seed))
@@ -268,6 +290,9 @@ def main(argv: list[str] | None = None) -> int:
                 rows[name]["solver_trips"] = trips_summary(np.asarray(trips), args.warmup_steps)
             else:
                 rows[name] = summarise(np.asarray(run(jax.random.PRNGKey(seed))), args.warmup_steps)
+            rows[name]["initial_mode_action"] = initial_mode(
+                env_kind, act_update, *params, args.tool, seed
+            )
             print(name, rows[name], flush=True)
     if args.repeats:
         for name, seconds in alternate_times(rollouts, args.repeats).items():
