@@ -16,7 +16,10 @@ per env step, network sizes, learning rate, discount, seed). The seed matters be
 noise: it sets each trainer's initial policy, and how often that policy presses the tool
 into the head sets how long MJX's constraint solver runs (docs/BENCHMARKS.md, seventeenth
 session), so a frozen comparison (`--train-lr 1e-9`) is best read over several
-`--train-seed`s:
+`--train-seed`s. So does the warm-up: the project fills its buffer up to
+`--train-learning-starts` with uniform random actions, brax with its policy, and the two
+leave the envs in different places when timing starts (eighteenth session);
+`--train-warmup policy` makes the project fill it with its policy too. A small run:
 
     python -m mjx_toolgym.bench --train --train-envs 256 --train-batch 256 --train-utd 8
 
@@ -222,6 +225,13 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         type=_non_negative_int,
         default=None,
         help="transitions before gradient steps (brax: min_replay_size); default the batch",
+    )
+    train.add_argument(
+        "--train-warmup",
+        choices=WARMUPS,
+        default="uniform",
+        help="the project's actions until --train-learning-starts: uniform random (its own "
+        "warm-up) or its policy (as brax prefills)",
     )
     train.add_argument(
         "--train-eval-envs", type=_positive_int, default=d.eval_episodes, help="eval episodes"
@@ -446,6 +456,9 @@ def bench_classic(tool: str, steps: int, procs: int, substeps: int) -> dict[str,
     return {"procs": procs, "steps": procs * steps, **_rates(procs * steps, end - start, substeps)}
 
 
+WARMUPS = ("uniform", "policy")
+"""`--train-warmup`: what the project's SAC does before `learning_starts` (brax: its policy)."""
+
 VARIANT_FIELDS = ("update_order", "learn_gate", "critic_layout", "cuda_graphs", "impl")
 """`TrainConfig` fields that `--train-variant` may change: how the step is built, not what
 it learns."""
@@ -485,6 +498,7 @@ def train_settings(args: argparse.Namespace) -> dict[str, Any]:
         "discount": args.train_discount,
         "seed": args.train_seed,
         "learning_starts": args.train_learning_starts,
+        "warmup": args.train_warmup,
         "eval_envs": args.train_eval_envs,
         "episode_length": TrainConfig().episode_length,
         "buffer_capacity": max(TrainConfig().buffer_capacity, args.train_learning_starts),
@@ -543,7 +557,9 @@ def _project_config(
         critic_lr=settings["lr"],
         discount=settings["discount"],
         seed=settings["seed"],
-        warmup_steps=settings["learning_starts"],
+        # "policy": no uniform steps, so the buffer fills with the policy's own actions, as
+        # brax's prefill does (the warm-up decides where the envs are when timing starts).
+        warmup_steps=settings["learning_starts"] if settings["warmup"] == "uniform" else 0,
         learning_starts=settings["learning_starts"],
         buffer_capacity=settings["buffer_capacity"],
         eval_episodes=settings["eval_envs"],
@@ -829,7 +845,8 @@ def train_table(train: dict[str, Any]) -> list[str]:
         f"Training: {cfg['num_envs']} envs, batch {cfg['batch_size']}, "
         f"{cfg['grad_steps_per_env_step']} gradient steps per env step, hidden {cfg['hidden']}, "
         f"lr {cfg['lr']:g}, discount {cfg['discount']:g}, epochs of {cfg['steps_per_epoch']} "
-        f"env steps ({cfg['timed_epochs']} timed), seed {cfg.get('seed', 0)}",
+        f"env steps ({cfg['timed_epochs']} timed), seed {cfg.get('seed', 0)}, "
+        f"project warm-up {cfg.get('warmup', 'uniform')}",
     ]
     if any(key.startswith("project") for key in train):
         lines += [

@@ -86,7 +86,7 @@ def test_small_run_writes_env_and_both_trainers(tmp_path, monkeypatch):
     assert "time_to_threshold" not in train
     table = (tmp_path / "bench_normal_wrench_jax.md").read_text()
     assert "| project SAC |" in table and "| brax SAC |" in table
-    assert "(2 timed), seed 0" in table
+    assert "(2 timed), seed 0, project warm-up uniform" in table
     assert "| MJX env (auto-reset) | 2 |" in table
 
 
@@ -174,6 +174,18 @@ def test_the_seed_reaches_both_trainers():
     assert default["seed"] == bench.TrainConfig().seed
 
 
+def test_the_policy_warmup_fills_the_buffer_with_the_policy():
+    # brax prefills with its policy; `--train-warmup policy` makes the project do the same
+    # (no uniform steps), keeping when learning starts.
+    def config(*argv):
+        args = bench.parse_args(["--train", "--train-learning-starts", "4096", *argv])
+        return bench._project_config("normal_wrench", bench.train_settings(args))
+
+    own, like_brax = config(), config("--train-warmup", "policy")
+    assert (own.warmup_steps, own.learning_starts) == (4096, 4096)
+    assert (like_brax.warmup_steps, like_brax.learning_starts) == (0, 4096)
+
+
 @pytest.mark.parametrize(
     "variant, message",
     [
@@ -224,6 +236,7 @@ def test_threshold_only_run_skips_throughput_and_stops_on_time(tmp_path, monkeyp
         (["--train", "--train-batch", "16", "--train-learning-starts", "8"], "--train-lea"),
         (["--train", "--train-update-order", "parallel"], "--train-update-order"),
         (["--train", "--train-seed", "-1"], "--train-seed"),
+        (["--train", "--train-warmup", "random"], "--train-warmup"),
     ],
 )
 def test_bad_train_input_exits_2_naming_the_flag(argv, flag, capsys):

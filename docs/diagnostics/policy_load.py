@@ -1,7 +1,7 @@
 """Do the bench's two frozen trainers meet the same physics? Count their active contacts.
 
     python docs/diagnostics/policy_load.py [--tool T] [--num-envs N] [--warmup-steps W]
-        [--steps S] [--cross] [--seeds 0,1,..] [--project-std S]
+        [--steps S] [--cross] [--seeds 0,1,..] [--project-std S] [--project-prefill]
         [--repeats R | --solver-trips] [--out FILE]
 
 The bench's frozen comparison (`--train-lr 1e-9`) holds each trainer's policy at its own
@@ -29,7 +29,9 @@ the seed's parameters are arguments); each row also records `initial_mode_action
 policy's deterministic action over 256 reset states, whose z part (third) decides how
 often the tools press on the heads. `--project-std S` adds the project's actor with its
 std replaced by the constant S (its mean kept), to tell the initial noise's effect from the
-mean's (brax's initial std is 0.69).
+mean's (brax's initial std is 0.69). `--project-prefill` adds the project's actor warmed up
+with its own policy instead of uniform actions (the bench's `--train-warmup policy`, as
+brax prefills), to tell the warm-up's effect on the load after it from the policy's.
 `--repeats R` also times each rollout (whole, warm-up included; median of R, alternating),
 as the cost of the load on this device. `--solver-trips` also counts, per control step, the
 trips of the solver's batched `while` loop (`solver_trips.py`: the sum over substeps of the
@@ -237,6 +239,11 @@ def main(argv: list[str] | None = None) -> int:
         help="also run the project's actor with this constant action std (brax's: 0.69)",
     )
     parser.add_argument(
+        "--project-prefill",
+        action="store_true",
+        help="also run the project's actor warmed up with its policy (bench --train-warmup policy)",
+    )
+    parser.add_argument(
         "--seeds",
         type=_seeds,
         default=[0],
@@ -260,6 +267,9 @@ def main(argv: list[str] | None = None) -> int:
         std_name = f"project_std{args.project_std:g}"
         policies[std_name] = project_policy(args.tool, args.num_envs, args.project_std)
         pairs.insert(1, (std_name, "project"))
+    if args.project_prefill:
+        policies["project_prefill"] = policies["project"]
+        pairs.insert(1, ("project_prefill", "project"))
     if args.cross:
         pairs += [("brax", "project"), ("project", "brax")]
     rows, rollouts = {}, {}
@@ -273,7 +283,7 @@ def main(argv: list[str] | None = None) -> int:
             args.num_envs,
             args.warmup_steps,
             args.steps,
-            uniform_warmup=policy.startswith("project"),
+            uniform_warmup=policy.startswith("project") and policy != "project_prefill",
             count_trips=args.solver_trips,
         )
         for seed in args.seeds:
@@ -303,6 +313,7 @@ def main(argv: list[str] | None = None) -> int:
         "warmup_steps": args.warmup_steps,
         "steps": args.steps,
         "project_std": args.project_std,
+        "project_prefill": args.project_prefill,
         "seeds": args.seeds,
         "active_constraints": rows,
     }
