@@ -10,7 +10,7 @@ project's initialisation (flax's `lecun_normal` kernels, a separate log-std squa
 pushes differently *on average* from brax's (`lecun_uniform`, softplus std). This draws
 many seeds' initial policies of both, with no physics but the resets: for each seed, the
 deterministic action averaged over 256 reset states of `make_env(tool)` after one
-normaliser update (`policy_load.initial_mode`, with the resets' key fixed so only the
+normaliser update (`policy_load.mean_mode`, with the resets' key fixed so only the
 initialisation varies), and reports per policy the mean and spread over seeds of each
 action component, the fraction of seeds that push down (z < 0), and the seeds nearest the
 median z, the representative ones to run a frozen comparison at. A diagnostic for
@@ -30,21 +30,16 @@ from mjx_toolgym.env import make_env
 from mjx_toolgym.tasks import TOOLS
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from env_wrappers import batched_env, report  # noqa: E402
-from policy_load import brax_policy, project_policy  # noqa: E402
+from env_wrappers import report  # noqa: E402
+from policy_load import brax_policy, mean_mode, project_policy  # noqa: E402
 
 
 def mode_actions(policy, env_kind: str, tool: str, seeds: int) -> np.ndarray:
-    """`(seeds, action_size)`: each seed's deterministic action averaged over the resets."""
-    make_params, (_, update, mode) = policy
-    reset, _, _ = batched_env(env_kind, tool)
-    obs = jax.jit(reset)(jax.random.split(jax.random.PRNGKey(12345), 256)).obs
-
-    @jax.jit
-    def mean_mode(params, normalizer):
-        return mode(params, update(normalizer, obs), obs).mean(axis=0)
-
-    return np.stack([np.asarray(mean_mode(*make_params(seed))) for seed in range(seeds)])
+    """`(seeds, action_size)`: each seed's deterministic action averaged over the resets
+    (one fixed set, so only the initialisation varies; one compile for all seeds)."""
+    make_params, act_update = policy
+    fn = jax.jit(mean_mode(env_kind, act_update, tool, jax.random.PRNGKey(12345)))
+    return np.stack([np.asarray(fn(*make_params(seed))) for seed in range(seeds)])
 
 
 def summary(actions: np.ndarray) -> dict:

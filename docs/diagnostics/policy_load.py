@@ -179,14 +179,24 @@ def load_rollout(
     return jax.jit(run)
 
 
-def initial_mode(env_kind: str, policy, params, normalizer, tool: str, seed: int) -> list:
-    """The policy's deterministic action averaged over 256 reset states (after one
-    normaliser update): the direction its initialisation pushes the tools in."""
+def mean_mode(env_kind: str, policy, tool: str, reset_key: jax.Array):
+    """`fn(params, normalizer)`: the policy's (`(act, update, mode)`) deterministic action
+    averaged over 256 reset states drawn with `reset_key`, after one normaliser update on
+    them: the direction its initialisation pushes the tools in."""
     _, update, mode = policy
     reset, _, _ = batched_env(env_kind, tool)
-    obs = jax.jit(reset)(jax.random.split(jax.random.PRNGKey(seed), 256)).obs
-    action = mode(params, update(normalizer, obs), obs)
-    return [round(float(x), 4) for x in np.asarray(action.mean(axis=0))]
+    obs = jax.jit(reset)(jax.random.split(reset_key, 256)).obs
+
+    def fn(params, normalizer):
+        return mode(params, update(normalizer, obs), obs).mean(axis=0)
+
+    return fn
+
+
+def initial_mode(env_kind: str, policy, params, normalizer, tool: str, seed: int) -> list:
+    """`mean_mode` over the seed's own reset states, rounded, as a row records it."""
+    action = mean_mode(env_kind, policy, tool, jax.random.PRNGKey(seed))(params, normalizer)
+    return [round(float(x), 4) for x in np.asarray(action)]
 
 
 def summarise(active: np.ndarray, warmup: int) -> dict[str, Any]:
@@ -272,6 +282,9 @@ def main(argv: list[str] | None = None) -> int:
         pairs.insert(1, ("project_prefill", "project"))
     if args.cross:
         pairs += [("brax", "project"), ("project", "brax")]
+    # The policies whose warm-up is their own policy's actions (brax's prefill); the others
+    # take the project's uniform warm-up.
+    prefilled = {"brax", "project_prefill"}
     rows, rollouts = {}, {}
     for policy, env_kind in pairs:
         make_params, act_update = policies[policy]
@@ -283,7 +296,7 @@ def main(argv: list[str] | None = None) -> int:
             args.num_envs,
             args.warmup_steps,
             args.steps,
-            uniform_warmup=policy.startswith("project") and policy != "project_prefill",
+            uniform_warmup=policy not in prefilled,
             count_trips=args.solver_trips,
         )
         for seed in args.seeds:
