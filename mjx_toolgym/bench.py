@@ -19,7 +19,10 @@ session), so a frozen comparison (`--train-lr 1e-9`) is best read over several
 `--train-seed`s. So does the warm-up: the project fills its buffer up to
 `--train-learning-starts` with uniform random actions, brax with its policy, and the two
 leave the envs in different places when timing starts (eighteenth session);
-`--train-warmup policy` makes the project fill it with its policy too. A small run:
+`--train-warmup policy` makes the project fill it with its policy too. `--train-seed
+80,129,390` times both trainers afresh at each seed (the project at every seed, then brax
+at every seed, so that each trainer's later builds come mostly from the persistent cache)
+and pools their timed epochs (`compare_over_seeds`). A small run:
 
     python -m mjx_toolgym.bench --train --train-envs 256 --train-batch 256 --train-utd 8
 
@@ -72,6 +75,7 @@ from mjx_toolgym._cli import enable_compile_cache, package_versions
 from mjx_toolgym.classic import make_classic_env
 from mjx_toolgym.env import MJX_IMPLS, check_warp_importable, make_env, random_rollout
 from mjx_toolgym.sac.trainer import (
+    EVAL_SEED_BASE,
     UPDATE_ORDERS,
     TrainConfig,
     eval_keys,
@@ -149,6 +153,20 @@ def _discount(text: str) -> float:
     return value
 
 
+def _seeds(text: str) -> list[int]:
+    fix = (
+        f"give a comma list of distinct integers in [0, {EVAL_SEED_BASE}) (the held-out eval "
+        "seeds start there), e.g. --train-seed 80,129"
+    )
+    try:
+        values = [int(part) for part in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid value {text!r}: {fix}") from None
+    if any(not 0 <= v < EVAL_SEED_BASE for v in values) or len(set(values)) < len(values):
+        raise argparse.ArgumentTypeError(f"invalid value {text!r}: {fix}")
+    return values
+
+
 def _hidden(text: str) -> tuple[int, ...]:
     fix = "give a comma list of positive layer sizes, e.g. --train-hidden 256,256"
     try:
@@ -216,9 +234,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     train.add_argument("--train-discount", type=_discount, default=d.discount)
     train.add_argument(
         "--train-seed",
-        type=_non_negative_int,
-        default=d.seed,
-        help="both trainers' seed (the initial policy, and so the physics' load: BENCHMARKS)",
+        type=_seeds,
+        default=[d.seed],
+        help="both trainers' seed (the initial policy, and so the physics' load: BENCHMARKS); "
+        "a comma list times both afresh at each seed and reports the comparison over them",
     )
     train.add_argument(
         "--train-learning-starts",
@@ -496,7 +515,8 @@ def train_settings(args: argparse.Namespace) -> dict[str, Any]:
         "hidden": list(args.train_hidden),
         "lr": args.train_lr,
         "discount": args.train_discount,
-        "seed": args.train_seed,
+        "seed": args.train_seed[0],
+        "seeds": list(args.train_seed),
         "learning_starts": args.train_learning_starts,
         "warmup": args.train_warmup,
         "eval_envs": args.train_eval_envs,
@@ -756,15 +776,18 @@ def bench_train(tool: str, args: argparse.Namespace) -> Iterator[dict[str, Any]]
     section: dict[str, Any] = {"settings": settings}
     variants = settings["variants"]
     if not args.train_skip_throughput:
-        # The first build, then brax, then the other builds: a run cut off by a time limit
-        # keeps the main comparison.
-        for i, overrides in enumerate(variants):
-            key = project_key(overrides)
-            section = {**section, key: bench_project_sac(tool, settings, overrides)}
+        # The first build, then brax (each at every seed), then the other builds (at the
+        # first seed): a run cut off by a time limit keeps the main comparison.
+        key = project_key(variants[0])
+        for by_seed in _default_build_at_seeds(tool, settings, variants[0]):
+            section = {**section, **_seed_rows(key, by_seed, settings["seeds"])}
             yield section
-            if i == 0:
-                section = {**section, "brax": bench_brax_sac(tool, settings)}
-                yield section
+        for overrides in variants[1:]:
+            section = {
+                **section,
+                project_key(overrides): bench_project_sac(tool, settings, overrides),
+            }
+            yield section
     if args.train_success_threshold is not None:
         threshold, seconds = args.train_success_threshold, args.train_seconds
         ttt: dict[str, Any] = {
@@ -780,6 +803,78 @@ def bench_train(tool: str, args: argparse.Namespace) -> Iterator[dict[str, Any]]
         ttt = {**ttt, "brax": _brax_to_threshold(tool, settings, threshold, seconds)}
         section = {**section, "time_to_threshold": ttt}
         yield section
+
+
+def _default_build_at_seeds(
+    tool: str, settings: dict[str, Any], overrides: dict[str, str]
+) -> Iterator[list[dict[str, Any]]]:
+    """The project's first build at every `settings["seeds"]`, then brax's at every one.
+
+    Yields the rows so far (`{"seed", "project"[, "brax"]}` per seed) after each trainer.
+    Each trainer's builds run back to back: the later seeds' compiled executables then
+    come from the persistent cache, whose keys (the lowered module's text, with its private
+    functions numbered in the order JAX first traced them) change when the other trainer
+    has traced in between.
+    """
+    rows: list[dict[str, Any]] = []
+    for seed in settings["seeds"]:
+        project = bench_project_sac(tool, {**settings, "seed": seed}, overrides)
+        rows = [*rows, {"seed": seed, "project": project}]
+        yield rows
+    for i, seed in enumerate(settings["seeds"]):
+        brax = bench_brax_sac(tool, {**settings, "seed": seed})
+        rows = [*rows[:i], {**rows[i], "brax": brax}, *rows[i + 1 :]]
+        yield rows
+
+
+def _seed_rows(key: str, by_seed: list[dict[str, Any]], seeds: list[int]) -> dict[str, Any]:
+    """The section's entries for the rows so far: the first seed's trainers under `key` and
+    "brax"; with several `seeds`, also `by_seed` and, once a seed has both trainers,
+    `over_seeds` over those that have."""
+    first = by_seed[0]
+    entries = {key: first["project"], **({"brax": first["brax"]} if "brax" in first else {})}
+    if len(seeds) > 1:
+        entries["by_seed"] = by_seed
+        paired = [row for row in by_seed if "brax" in row]
+        if paired:
+            entries["over_seeds"] = compare_over_seeds(paired)
+    return entries
+
+
+def _pooled_rate(rows: list[dict[str, Any]]) -> float:
+    """Env steps per second over every timed epoch of `rows` (total steps / total time)."""
+    steps = sum(row["env_steps_per_epoch"] * len(row["epoch_times_s"]) for row in rows)
+    seconds = sum(sum(row["epoch_times_s"]) for row in rows)
+    return steps / seconds if seconds > 0 else float("nan")
+
+
+def compare_over_seeds(by_seed: list[dict[str, Any]]) -> dict[str, Any]:
+    """Both trainers' throughput pooled over seeds, and the project's share of brax's.
+
+    A seed sets each trainer's initial policy and so the physics' load in the timed epochs
+    (docs/BENCHMARKS.md, seventeenth and eighteenth sessions), so the comparison that stands
+    pools several: each trainer's timed env steps over its timed seconds, at every seed.
+
+    Args:
+      by_seed: one entry per seed, each `{"seed", "project", "brax"}` with the trainers'
+        rows (`env_steps_per_epoch`, `epoch_times_s`, `env_steps_per_s`).
+
+    Returns:
+      `seeds`, `project_env_steps_per_s` and `brax_env_steps_per_s` (pooled),
+      `project_over_brax` (their ratio), and `per_seed_project_over_brax` (the same ratio
+      at each seed alone; the pooled one lies between their extremes).
+    """
+    project = _pooled_rate([entry["project"] for entry in by_seed])
+    brax = _pooled_rate([entry["brax"] for entry in by_seed])
+    return {
+        "seeds": [entry["seed"] for entry in by_seed],
+        "project_env_steps_per_s": project,
+        "brax_env_steps_per_s": brax,
+        "project_over_brax": project / brax,
+        "per_seed_project_over_brax": [
+            _pooled_rate([entry["project"]]) / _pooled_rate([entry["brax"]]) for entry in by_seed
+        ],
+    }
 
 
 def environment_info(argv: Sequence[str], cache_dir: str) -> dict[str, Any]:
@@ -838,6 +933,13 @@ def _fmt_s(value: float | None) -> str:
     return "" if value is None or value != value else f"{value:.1f}"
 
 
+def _seed_words(settings: dict[str, Any]) -> str:
+    seeds = settings.get("seeds", [settings.get("seed", 0)])
+    if len(seeds) == 1:
+        return f"seed {seeds[0]}"
+    return f"seeds {', '.join(map(str, seeds))} (the rows below at {seeds[0]})"
+
+
 def train_table(train: dict[str, Any]) -> list[str]:
     """The `--train` section as Markdown lines: throughput, then time-to-threshold if run."""
     cfg = train["settings"]
@@ -845,7 +947,7 @@ def train_table(train: dict[str, Any]) -> list[str]:
         f"Training: {cfg['num_envs']} envs, batch {cfg['batch_size']}, "
         f"{cfg['grad_steps_per_env_step']} gradient steps per env step, hidden {cfg['hidden']}, "
         f"lr {cfg['lr']:g}, discount {cfg['discount']:g}, epochs of {cfg['steps_per_epoch']} "
-        f"env steps ({cfg['timed_epochs']} timed), seed {cfg.get('seed', 0)}, "
+        f"env steps ({cfg['timed_epochs']} timed), {_seed_words(cfg)}, "
         f"project warm-up {cfg.get('warmup', 'uniform')}",
     ]
     if any(key.startswith("project") for key in train):
@@ -864,6 +966,7 @@ def train_table(train: dict[str, Any]) -> list[str]:
             f"{_fmt(row['env_steps_per_s'])} | {_fmt(row['grad_steps_per_s'])} | "
             f"{_fmt_s(row.get('first_eval_s'))} |"
         )
+    lines += _over_seeds_table(train)
     ttt = train.get("time_to_threshold")
     if ttt:
         lines += [
@@ -884,6 +987,35 @@ def train_table(train: dict[str, Any]) -> list[str]:
                 f"{'' if steps is None else _fmt(steps)} | {row['stopped']} | "
                 f"{row['final_eval_success']:.2f} |"
             )
+    return lines
+
+
+def _over_seeds_table(train: dict[str, Any]) -> list[str]:
+    """Markdown lines of the comparison at every seed, pooled at the end (several seeds)."""
+    by_seed = train.get("by_seed", [])
+    if not by_seed:
+        return []
+    lines = [
+        "",
+        "Both trainers afresh at each seed (the default build; env steps/s over all the timed "
+        "epochs, their env steps over their summed time)",
+        "",
+        "| seed | project env steps/s | brax env steps/s | project / brax |",
+        "|---:|---:|---:|---:|",
+    ]
+    for entry in by_seed:
+        project = _pooled_rate([entry["project"]])
+        brax = _pooled_rate([entry["brax"]]) if "brax" in entry else None
+        lines.append(
+            f"| {entry['seed']} | {_fmt(project)} | {'' if brax is None else _fmt(brax)} | "
+            f"{'' if brax is None else f'{project / brax:.3f}'} |"
+        )
+    over = train.get("over_seeds")
+    if over:
+        lines.append(
+            f"| pooled over {len(over['seeds'])} seeds | {_fmt(over['project_env_steps_per_s'])} | "
+            f"{_fmt(over['brax_env_steps_per_s'])} | **{over['project_over_brax']:.3f}** |"
+        )
     return lines
 
 

@@ -90,13 +90,40 @@ def test_small_run_writes_env_and_both_trainers(tmp_path, monkeypatch):
     assert "| MJX env (auto-reset) | 2 |" in table
 
 
-def _check_trainer_rows(train, names):
+@pytest.mark.slow
+def test_several_seeds_time_both_trainers_at_each(tmp_path, monkeypatch):
+    # Slow: two more builds of each trainer (from the persistent cache of the test above: the
+    # seed is an argument of the compiled functions, not a constant in them).
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", jax.config.jax_compilation_cache_dir)
+    argv = ["--num-envs", "2", "--steps", "3", "--classic-steps", "50", "--repeats", "1"]
+    argv += [*TRAIN_ARGV, "--train-seed", "0,5"]
+    assert bench.main([*argv, "--out", str(tmp_path)]) == 0
+    train = json.loads((tmp_path / "bench_normal_wrench_jax.json").read_text())["train"]
+    _check_trainer_rows(train, ("project", "brax"))
+    first, second = train["by_seed"]
+    assert (first["seed"], second["seed"]) == (0, 5)
+    assert first["project"] == train["project"] and first["brax"] == train["brax"]
+    for name in ("project", "brax"):
+        _check_trainer_rows(second, (name,), timed_epochs=train["settings"]["timed_epochs"])
+    over = train["over_seeds"]
+    assert over["seeds"] == [0, 5] and len(over["per_seed_project_over_brax"]) == 2
+    assert over["project_over_brax"] == pytest.approx(
+        over["project_env_steps_per_s"] / over["brax_env_steps_per_s"]
+    )
+    assert min(over["per_seed_project_over_brax"]) <= over["project_over_brax"] * 1.0001
+    assert max(over["per_seed_project_over_brax"]) >= over["project_over_brax"] * 0.9999
+    table = (tmp_path / "bench_normal_wrench_jax.md").read_text()
+    assert "seeds 0, 5 (the rows below at 0)" in table and "| pooled over 2 seeds |" in table
+
+
+def _check_trainer_rows(train, names, timed_epochs=None):
     for name in names:
         part = train[name]
         for key in ("first_epoch_s", "epoch_s", "env_steps_per_s", "grad_steps_per_s"):
             assert part[key] > 0, (name, key)
         assert part["epoch_compile_s"] >= 0
-        assert len(part["epoch_times_s"]) == train["settings"]["timed_epochs"], name
+        epochs = train["settings"]["timed_epochs"] if timed_epochs is None else timed_epochs
+        assert len(part["epoch_times_s"]) == epochs, name
         assert part["env_steps_per_epoch"] == 4 * 20
 
 
@@ -174,6 +201,83 @@ def test_the_seed_reaches_both_trainers():
     assert default["seed"] == bench.TrainConfig().seed
 
 
+def test_several_seeds_keep_the_first_as_the_seed():
+    settings = bench.train_settings(bench.parse_args(["--train", "--train-seed", "80,129,390"]))
+    assert settings["seed"] == 80 and settings["seeds"] == [80, 129, 390]
+    assert bench._project_config("normal_wrench", settings).seed == 80
+    assert bench.train_settings(bench.parse_args(["--train"]))["seeds"] == [0]
+
+
+def _trainer_row(epoch_times_s, env_steps_per_epoch=1000):
+    return {
+        "env_steps_per_epoch": env_steps_per_epoch,
+        "epoch_times_s": epoch_times_s,
+        "env_steps_per_s": env_steps_per_epoch * len(epoch_times_s) / sum(epoch_times_s),
+    }
+
+
+def test_the_comparison_over_seeds_pools_every_timed_epoch():
+    by_seed = [
+        # seed 1: the project at half brax's rate; seed 2: at twice brax's, on longer epochs.
+        {"seed": 1, "project": _trainer_row([2.0, 2.0]), "brax": _trainer_row([1.0, 1.0])},
+        {"seed": 2, "project": _trainer_row([1.0, 1.0]), "brax": _trainer_row([2.0, 2.0])},
+        {"seed": 3, "project": _trainer_row([1.0, 3.0]), "brax": _trainer_row([2.0, 2.0])},
+    ]
+    over = bench.compare_over_seeds(by_seed)
+    assert over["seeds"] == [1, 2, 3]
+    # 6,000 env steps in 10 s each: equal, although the per-seed ratios are 0.5, 2 and 1.
+    assert over["project_env_steps_per_s"] == pytest.approx(600.0)
+    assert over["brax_env_steps_per_s"] == pytest.approx(600.0)
+    assert over["project_over_brax"] == pytest.approx(1.0)
+    assert over["per_seed_project_over_brax"] == pytest.approx([0.5, 2.0, 1.0])
+    slower = bench.compare_over_seeds(by_seed[:1])
+    assert slower["project_over_brax"] == pytest.approx(0.5)
+
+
+def test_each_trainer_runs_at_every_seed_back_to_back(monkeypatch):
+    # Back to back, so that the later seeds' builds hit the persistent cache (the other
+    # trainer's tracing in between renumbers the lowered module's functions); the sections
+    # yielded on the way hold what was measured so far.
+    calls = []
+
+    def timed(name, seconds):
+        def run(tool, settings, overrides=None):
+            calls.append((name, settings["seed"]))
+            return _trainer_row([seconds])
+
+        return run
+
+    monkeypatch.setattr(bench, "bench_project_sac", timed("project", 1.0))
+    monkeypatch.setattr(bench, "bench_brax_sac", timed("brax", 2.0))
+    args = bench.parse_args(["--train", "--train-seed", "4,2,9"])
+    sections = list(bench.bench_train("normal_wrench", args))
+    assert calls == [(name, seed) for name in ("project", "brax") for seed in (4, 2, 9)]
+    assert [len(s["by_seed"]) for s in sections] == [1, 2, 3, 3, 3, 3]
+    assert "brax" not in sections[2] and "over_seeds" not in sections[2]
+    assert sections[3]["brax"] == _trainer_row([2.0])  # the first seed's brax row
+    assert sections[3]["over_seeds"]["seeds"] == [4]
+    last = sections[-1]
+    assert [row["seed"] for row in last["by_seed"]] == [4, 2, 9]
+    assert last["over_seeds"]["seeds"] == [4, 2, 9]
+    assert last["over_seeds"]["project_over_brax"] == pytest.approx(2.0)
+    one = list(bench.bench_train("normal_wrench", bench.parse_args(["--train"])))
+    assert "by_seed" not in one[-1] and {"project", "brax"} <= set(one[-1])
+
+
+def test_the_table_lists_each_seed_and_the_pooled_ratio():
+    settings = bench.train_settings(bench.parse_args(["--train", "--train-seed", "1,2"]))
+    rows = [
+        {"seed": 1, "project": _trainer_row([2.0]), "brax": _trainer_row([1.0])},
+        {"seed": 2, "project": _trainer_row([1.0])},  # brax not yet timed at seed 2
+    ]
+    lines = bench.train_table({"settings": settings, "by_seed": rows})
+    assert "seeds 1, 2 (the rows below at 1)" in lines[0]
+    assert "| 1 | 500 | 1,000 | 0.500 |" in lines and "| 2 | 1,000 |  |  |" in lines
+    rows[1]["brax"] = _trainer_row([2.0])
+    section = {"settings": settings, "by_seed": rows, "over_seeds": bench.compare_over_seeds(rows)}
+    assert "| pooled over 2 seeds | 667 | 667 | **1.000** |" in bench.train_table(section)
+
+
 def test_the_policy_warmup_fills_the_buffer_with_the_policy():
     # brax prefills with its policy; `--train-warmup policy` makes the project do the same
     # (no uniform steps), keeping when learning starts.
@@ -236,6 +340,9 @@ def test_threshold_only_run_skips_throughput_and_stops_on_time(tmp_path, monkeyp
         (["--train", "--train-batch", "16", "--train-learning-starts", "8"], "--train-lea"),
         (["--train", "--train-update-order", "parallel"], "--train-update-order"),
         (["--train", "--train-seed", "-1"], "--train-seed"),
+        (["--train", "--train-seed", "3,3"], "--train-seed"),
+        (["--train", "--train-seed", "1073741824"], "--train-seed"),
+        (["--train", "--train-seed", "1,x"], "--train-seed"),
         (["--train", "--train-warmup", "random"], "--train-warmup"),
     ],
 )
