@@ -28,7 +28,9 @@ and pools their timed epochs (`compare_over_seeds`). A small run:
 
 - project: `make_train_fns` epochs (`--train-steps` vectorised env steps each, jitted with
   the buffer donated, as the CLI runs them), each timed until ready; the first call holds
-  the compile, `--train-epochs` later calls are the steady state (median). Compile is
+  the compile, untimed ones follow until the timed window starts where brax's does in the
+  episodes (`project_untimed_epochs`), and `--train-epochs` later calls are the steady
+  state (median). Compile is
   `first epoch - steady epoch`. `--train-update-order both` times it in each
   `TrainConfig.update_order` (result keys `project` and `project_simultaneous`), and each
   `--train-variant learn_gate=select,critic_layout=separate` (repeatable; the fields of
@@ -614,7 +616,7 @@ class WarmProjectSac:
       state: the state after the warm-up; the next epoch does all its gradient steps.
       init_s: seconds of the jitted init (its compile included).
       first_epoch_s: seconds of the first epoch (its compile included).
-      fill_epochs: untimed epochs run after the first to reach `learning_starts`.
+      fill_epochs: untimed epochs run after the first (`project_untimed_epochs` - 1).
     """
 
     config: TrainConfig
@@ -625,19 +627,45 @@ class WarmProjectSac:
     fill_epochs: int
 
 
+def _ceil_div(a: int, b: int) -> int:
+    return -(-a // b)
+
+
+def brax_prefill_steps(settings: dict[str, Any]) -> int:
+    """Vectorised env steps of brax's prefill: `learning_starts` transitions, whole steps."""
+    return _ceil_div(settings["learning_starts"], settings["num_envs"])
+
+
+def project_untimed_epochs(settings: dict[str, Any]) -> int:
+    """How many epochs the project runs before its timed ones.
+
+    Enough that the buffer holds `learning_starts` (every timed epoch then does all its
+    gradient steps), and that the timed epochs start no earlier in the episodes than brax's,
+    which follow its prefill and one untimed epoch. The envs all start together and, held at
+    their initial policies, run their episodes in step (80 steps, almost never cut short by
+    success), so the solver's load depends on the step within the episode: a timed window
+    shifted by part of an episode measures other phases of it. The two windows coincide
+    when brax's prefill is a whole number of epochs (`--train-learning-starts` a multiple
+    of envs x steps per epoch); `timed_from_step` in the results says where each began.
+    """
+    steps = settings["steps_per_epoch"]
+    to_learn = _ceil_div(settings["learning_starts"], settings["num_envs"] * steps)
+    to_brax = _ceil_div(brax_prefill_steps(settings) + steps, steps)
+    return max(to_learn, to_brax, 1)
+
+
 def warm_project_sac(
     tool: str, settings: dict[str, Any], overrides: dict[str, str] | None = None
 ) -> WarmProjectSac:
     """Builds the project's SAC as the bench times it and runs it up to the first timed epoch.
 
-    After the first epoch, untimed epochs run until the buffer holds `learning_starts`
-    transitions, so every later epoch does all its gradient steps.
+    After the first epoch, untimed epochs run up to `project_untimed_epochs(settings)`: past
+    `learning_starts`, and as far as brax's timed epochs start (`timed_from_step`).
     """
     config, fns, epoch_fn = _project_build(tool, settings, overrides)
     state, init_s = _timed(jax.jit(fns.init), jax.random.PRNGKey(config.seed))
     (state, _), first_epoch_s = _timed(epoch_fn, state)
-    per_epoch = config.num_envs * config.steps_per_epoch
-    fill_epochs = max(-(-config.learning_starts // per_epoch) - 1, 0)
+    fill_epochs = project_untimed_epochs(settings) - 1
     for _ in range(fill_epochs):
         state, _ = jax.block_until_ready(epoch_fn(state))
     return WarmProjectSac(config, epoch_fn, state, init_s, first_epoch_s, fill_epochs)
@@ -662,6 +690,7 @@ def bench_project_sac(
         "epoch_times_s": times,
         "epoch_compile_s": max(warm.first_epoch_s - epoch_s, 0.0),
         "fill_epochs": warm.fill_epochs,
+        "timed_from_step": (warm.fill_epochs + 1) * config.steps_per_epoch,
         "env_steps_per_epoch": per_epoch,
         "grad_steps_per_epoch": config.steps_per_epoch * config.grad_steps_per_env_step,
         "env_steps_per_s": per_epoch / epoch_s,
@@ -690,7 +719,7 @@ def _brax_timesteps(settings: dict[str, Any], epochs: int) -> int:
     # brax's epoch is (num_timesteps - prefill) / epochs env steps; make it steps_per_epoch
     # actor steps, as the project's.
     num_envs = settings["num_envs"]
-    prefill = -(-settings["learning_starts"] // num_envs) * num_envs
+    prefill = brax_prefill_steps(settings) * num_envs
     return prefill + epochs * num_envs * settings["steps_per_epoch"]
 
 
@@ -699,11 +728,13 @@ def bench_brax_sac(tool: str, settings: dict[str, Any]) -> dict[str, Any]:
     from mjx_toolgym import _brax_peer
 
     epochs = settings["timed_epochs"] + 1
-    return _brax_peer.run_brax_sac(
+    run = _brax_peer.run_brax_sac(
         **_brax_kwargs(tool, settings),
         num_timesteps=_brax_timesteps(settings, epochs),
         num_evals=epochs + 1,
     )
+    # Its rates run from the end of its first epoch (`_brax_peer`), after the prefill.
+    return {**run, "timed_from_step": brax_prefill_steps(settings) + settings["steps_per_epoch"]}
 
 
 def _project_to_threshold(

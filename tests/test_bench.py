@@ -83,6 +83,9 @@ def test_small_run_writes_env_and_both_trainers(tmp_path, monkeypatch):
     assert train["settings"]["num_envs"] == 4 and train["settings"]["hidden"] == [32, 32]
     _check_trainer_rows(train, ("project", "brax"))
     assert train["brax"]["first_eval_s"] > 0
+    # Prefill of 2 steps (8 transitions in 4 envs), then one epoch of 20: brax is timed from
+    # step 22, the project from the next epoch boundary.
+    assert (train["brax"]["timed_from_step"], train["project"]["timed_from_step"]) == (22, 40)
     assert "time_to_threshold" not in train
     table = (tmp_path / "bench_normal_wrench_jax.md").read_text()
     assert "| project SAC |" in table and "| brax SAC |" in table
@@ -276,6 +279,27 @@ def test_the_table_lists_each_seed_and_the_pooled_ratio():
     rows[1]["brax"] = _trainer_row([2.0])
     section = {"settings": settings, "by_seed": rows, "over_seeds": bench.compare_over_seeds(rows)}
     assert "| pooled over 2 seeds | 667 | 667 | **1.000** |" in bench.train_table(section)
+
+
+@pytest.mark.parametrize(
+    "learning_starts, untimed, project_from, brax_from",
+    [
+        (204800, 2, 200, 200),  # brax's prefill is one epoch: the windows coincide
+        (100000, 2, 200, 149),  # a prefill of 49 steps: as close as whole epochs allow
+        (2048, 2, 200, 101),
+        (409600, 3, 300, 300),
+    ],
+)
+def test_the_project_is_timed_from_where_brax_is(learning_starts, untimed, project_from, brax_from):
+    # 2048 envs, 100 steps per epoch: brax times the epochs after its prefill and one more.
+    argv = ["--train", "--train-envs", "2048", "--train-batch", "2048", "--train-steps", "100"]
+    argv += ["--train-learning-starts", str(learning_starts)]
+    settings = bench.train_settings(bench.parse_args(argv))
+    assert bench.project_untimed_epochs(settings) == untimed
+    assert untimed * 100 == project_from and project_from >= brax_from
+    assert bench.brax_prefill_steps(settings) + 100 == brax_from
+    # Every timed epoch of the project does all its gradient steps.
+    assert untimed * 100 * 2048 >= learning_starts
 
 
 def test_the_policy_warmup_fills_the_buffer_with_the_policy():

@@ -7,7 +7,10 @@
 # `SEEDS` in it (`--train-seed 80,129,...`: both trainers afresh at each seed, pooled in
 # `over_seeds`; the later seeds' builds come from the persistent cache), each bench under
 # its own timeout, results under $OUT/frozen32_<warm-up>. A bench cut off by its timeout
-# keeps the seeds it finished (the files are rewritten after each trainer).
+# keeps the seeds it finished (the files are rewritten after each trainer). Learning starts
+# at 204,800 transitions, one epoch of 2048 envs x 100 steps: brax's prefill is then a whole
+# epoch, and both trainers' timed epochs cover the same steps of the episodes (env steps
+# 200-500; bench.project_untimed_epochs, nineteenth session).
 #
 #   device call (carry .whl, from ../shared/device/fetch-wheels.sh):
 #     bash train/device_bench_matched.sh        # seeds 80 129 390 183 0, the policy warm-up
@@ -24,7 +27,7 @@ export XLA_FLAGS=--xla_gpu_triton_gemm_any=true
 OUT=${OUT:?set by the device}
 nvidia-smi --query-gpu=name,memory.total --format=csv > "$OUT/gpu.txt"; cat "$OUT/gpu.txt"
 FROZEN="--num-envs 2048 --steps 5 --repeats 1 --classic-steps 100 --classic-procs 0 --train
-  --train-envs 2048 --train-batch 2048 --train-steps 100 --train-learning-starts 100000
+  --train-envs 2048 --train-batch 2048 --train-steps 100 --train-learning-starts 204800
   --train-eval-envs 128 --train-utd 32 --train-lr 1e-9 --train-epochs 3"
 seeds=${SEEDS:-80 129 390 183 0}
 for warmup in ${WARMUPS:-policy}; do
