@@ -102,15 +102,25 @@ def _fail(message: str) -> NoReturn:
     raise SystemExit(2)
 
 
-def _num_envs_list(text: str) -> list[int]:
-    fix = "give a comma list of positive integers, e.g. --num-envs 1,16,128"
+def _comma_ints(text: str, fix: str, accept: Callable[[list[int]], bool]) -> list[int]:
+    """Parses a comma list of integers that `accept` takes; else the argparse error naming
+    the value and `fix`."""
     try:
         values = [int(part) for part in text.split(",")]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid value {text!r}: {fix}") from None
-    if any(v < 1 for v in values):
+        values = None
+    if values is None or not accept(values):
         raise argparse.ArgumentTypeError(f"invalid value {text!r}: {fix}")
     return values
+
+
+def _all_positive(values: list[int]) -> bool:
+    return all(v >= 1 for v in values)
+
+
+def _num_envs_list(text: str) -> list[int]:
+    fix = "give a comma list of positive integers, e.g. --num-envs 1,16,128"
+    return _comma_ints(text, fix, _all_positive)
 
 
 def _number_type(convert: Callable[[str], Any], accept: Callable[[Any], bool], fix: str):
@@ -155,29 +165,28 @@ def _discount(text: str) -> float:
     return value
 
 
+def _trainer_seed(seed: int) -> bool:
+    # `TrainConfig`'s own check (non-negative, below the held-out eval seeds).
+    try:
+        make_train_config(seed=seed)
+    except ValueError:
+        return False
+    return True
+
+
 def _seeds(text: str) -> list[int]:
     fix = (
         f"give a comma list of distinct integers in [0, {EVAL_SEED_BASE}) (the held-out eval "
         "seeds start there), e.g. --train-seed 80,129"
     )
-    try:
-        values = [int(part) for part in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid value {text!r}: {fix}") from None
-    if any(not 0 <= v < EVAL_SEED_BASE for v in values) or len(set(values)) < len(values):
-        raise argparse.ArgumentTypeError(f"invalid value {text!r}: {fix}")
-    return values
+    return _comma_ints(
+        text, fix, lambda seeds: len(set(seeds)) == len(seeds) and all(map(_trainer_seed, seeds))
+    )
 
 
 def _hidden(text: str) -> tuple[int, ...]:
     fix = "give a comma list of positive layer sizes, e.g. --train-hidden 256,256"
-    try:
-        values = tuple(int(part) for part in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid value {text!r}: {fix}") from None
-    if any(v < 1 for v in values):
-        raise argparse.ArgumentTypeError(f"invalid value {text!r}: {fix}")
-    return values
+    return tuple(_comma_ints(text, fix, _all_positive))
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
