@@ -174,14 +174,16 @@ def _trainer_seed(seed: int) -> bool:
     return True
 
 
+def _distinct_trainer_seeds(seeds: list[int]) -> bool:
+    return len(set(seeds)) == len(seeds) and all(map(_trainer_seed, seeds))
+
+
 def _seeds(text: str) -> list[int]:
     fix = (
         f"give a comma list of distinct integers in [0, {EVAL_SEED_BASE}) (the held-out eval "
         "seeds start there), e.g. --train-seed 80,129"
     )
-    return _comma_ints(
-        text, fix, lambda seeds: len(set(seeds)) == len(seeds) and all(map(_trainer_seed, seeds))
-    )
+    return _comma_ints(text, fix, _distinct_trainer_seeds)
 
 
 def _hidden(text: str) -> tuple[int, ...]:

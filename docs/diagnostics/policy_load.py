@@ -56,7 +56,13 @@ import numpy as np
 from brax.training.acme import running_statistics, specs
 from brax.training.agents.sac import networks as sac_networks
 
-from mjx_toolgym.bench import _project_config, _trainer_seed, parse_args, train_settings
+from mjx_toolgym.bench import (
+    _comma_ints,
+    _distinct_trainer_seeds,
+    _project_config,
+    parse_args,
+    train_settings,
+)
 from mjx_toolgym.env import make_env
 from mjx_toolgym.sac import networks, trainer
 from mjx_toolgym.sac.trainer import EVAL_SEED_BASE
@@ -220,16 +226,11 @@ def trips_summary(trips: np.ndarray, warmup: int) -> dict[str, Any]:
 
 def _seeds(text: str) -> list[int]:
     """Parses `--seeds`' comma-separated distinct trainer seeds (TrainConfig's range)."""
-    try:
-        seeds = [int(part) for part in text.split(",")]
-    except ValueError:
-        seeds = []
-    if not seeds or len(set(seeds)) != len(seeds) or not all(map(_trainer_seed, seeds)):
-        raise argparse.ArgumentTypeError(
-            f"{text!r}: give distinct integers in [0, {EVAL_SEED_BASE}) (the held-out eval "
-            "seeds start there) separated by commas, e.g. 0,1,2"
-        )
-    return seeds
+    fix = (
+        f"give distinct integers in [0, {EVAL_SEED_BASE}) (the held-out eval seeds start "
+        "there) separated by commas, e.g. 0,1,2"
+    )
+    return _comma_ints(text, fix, _distinct_trainer_seeds)
 
 
 def main(argv: list[str] | None = None) -> int:
