@@ -14,7 +14,20 @@ import numpy as np
 
 from mjx_toolgym import obs as obs_lib
 from mjx_toolgym.assets import load_model, tooltip_offset
-from mjx_toolgym.tasks import TaskConfig, make_task_config, moving_grasp, tool_spec
+from mjx_toolgym.tasks import (
+    TaskConfig,
+    check_reach,
+    make_task_config,
+    moving_grasp,
+    tool_spec,
+)
+
+# The warnings mj_step raises, and resets the Data on, when the simulation diverges.
+_BAD_STATE_WARNINGS = (
+    mujoco.mjtWarning.mjWARN_BADQPOS,
+    mujoco.mjtWarning.mjWARN_BADQVEL,
+    mujoco.mjtWarning.mjWARN_BADQACC,
+)
 
 
 class ClassicToolEnv(gym.Env):
@@ -41,6 +54,7 @@ class ClassicToolEnv(gym.Env):
         self.model = load_model(tool, config, model_path)
         self.data = mujoco.MjData(self.model)
         self.tooltip_offset = tooltip_offset(self.model)
+        check_reach(config, self.tooltip_offset)
         self._tool_body = self.model.body("tool").id
         self._nominal_tool_pos = self.model.body_pos[self._tool_body].copy()
         self.obs_layout = dict(obs_lib.OBS_LAYOUT)
@@ -97,13 +111,20 @@ class ClassicToolEnv(gym.Env):
         return observation, float(obs_lib.reward(np, pos_err, yaw_err)), info
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        """Starts an episode: from `options["episode"]` if given, else drawn from the seed."""
+        """Starts an episode: from `options["episode"]` if given, else drawn from the seed.
+
+        An episode's `grasp` moves the tool in the hand only where the config has a moving
+        grasp (`tasks.moving_grasp`); elsewhere it is ignored, as in `ToolEnv.reset_to`.
+        """
         super().reset(seed=seed)
         if options and "episode" in options:
             episode = {k: np.asarray(v, np.float64) for k, v in options["episode"].items()}
         else:
             episode = self.sample_episode(self.np_random)
-        episode.setdefault("grasp", np.zeros(3))
+        if "grasp" not in episode or not moving_grasp(self.config):
+            # A fixed-grasp env holds the tool at its nominal pose whatever the episode says,
+            # as the MJX env does (it compiles no per-env model then).
+            episode["grasp"] = np.zeros(3)
         self._episode = episode
         self._episode_step = 0
         # The moving grasp moves the tool body itself (as the MJX env does per env).
@@ -119,24 +140,48 @@ class ClassicToolEnv(gym.Env):
         observation, _, info = self._observe()
         return observation, info
 
+    def _take_bad_state_warnings(self) -> list[int]:
+        """Returns the counts of MuJoCo's bad-state warnings and zeroes them."""
+        numbers = [int(self.data.warning[w].number) for w in _BAD_STATE_WARNINGS]
+        for w in _BAD_STATE_WARNINGS:
+            self.data.warning[w].number = 0
+        return numbers
+
     def step(self, action: np.ndarray):
         """Advances one control step; returns (obs, reward, terminated, truncated, info)."""
         if self._episode is None:
             raise RuntimeError("call reset() before step()")
         qpos_before = self.data.qpos.copy()
         qvel_before = self.data.qvel.copy()
+        ctrl_before = self.data.ctrl.copy()
+        time_before = self.data.time
         ctrl = obs_lib.next_ctrl(np, qpos_before, np.asarray(action, np.float64), self.config)
         self.data.ctrl[:] = ctrl
+        # On a NaN, Inf or huge (> 1e10) qpos, qvel or qacc, mj_step warns and resets the whole
+        # Data itself (qpos to the model's default, the screw's mocap to its default pose), so
+        # the state after the step is finite but not this episode's: only its warning counters
+        # tell. They are zeroed for the step and added back after it, since mj_resetData zeroes
+        # them and then counts its warning from 1, which a before/after comparison would miss.
+        bad_state_warnings = self._take_bad_state_warnings()
         for _ in range(self.config.substeps):
             mujoco.mj_step(self.model, self.data)
-        finite = bool(
+        diverged = any(self.data.warning[w].number for w in _BAD_STATE_WARNINGS)
+        for w, number in zip(_BAD_STATE_WARNINGS, bad_state_warnings, strict=True):
+            self.data.warning[w].number += number
+        finite = not diverged and bool(
             np.all(np.isfinite(self.data.qpos))
             and np.all(np.isfinite(self.data.qvel))
             and np.all(np.isfinite(ctrl))
         )
         if not finite:
+            # Back to the state before the step, as the MJX env does; the mocap too, which
+            # MuJoCo's own reset has moved.
             self.data.qpos[:] = qpos_before
             self.data.qvel[:] = qvel_before
+            self.data.ctrl[:] = ctrl_before
+            self.data.time = time_before
+            self.data.mocap_pos[0] = self._episode["screw_pos"]
+            self.data.mocap_quat[0] = obs_lib.screw_quat(np, self._episode["screw_yaw"])
             mujoco.mj_forward(self.model, self.data)
         self._episode_step += 1
         observation, reward, info = self._observe()

@@ -19,7 +19,7 @@ from mujoco import mjx
 
 from mjx_toolgym import obs as obs_lib
 from mjx_toolgym.assets import load_model, tooltip_offset
-from mjx_toolgym.tasks import TaskConfig, make_task_config, moving_grasp, tool_spec
+from mjx_toolgym.tasks import TaskConfig, check_reach, make_task_config, moving_grasp, tool_spec
 
 METRIC_NAMES = ("success", "pos_error", "yaw_error", "nonfinite")
 MJX_IMPLS = ("jax", "warp")
@@ -67,6 +67,7 @@ class ToolEnv(Env):
                 "njmax": per_env.efc_J.shape[0],
             }
         self.tooltip_offset = tooltip_offset(self.mj_model)
+        check_reach(config, self.tooltip_offset)
         self.obs_layout = dict(obs_lib.OBS_LAYOUT)
         self._tool_body = self.mj_model.body("tool").id
         self._moving_grasp = moving_grasp(config)
@@ -90,8 +91,11 @@ class ToolEnv(Env):
             jnp, u, self.tool_spec, self.config, jnp.asarray(self.tooltip_offset, jnp.float32)
         )
         if self._moving_grasp:
-            # A key of its own, so the fixed-grasp episodes of a key stay what they were.
-            grasp_u = jax.random.uniform(jax.random.fold_in(key, 1), (obs_lib.NUM_GRASP_UNIFORMS,))
+            # A key of its own, so the fixed-grasp episodes of a key stay what they were. Its
+            # fold-in index is past the draw above: threefry makes element i of that draw
+            # from the block fold_in(key, i) is, so an index below 11 would reuse a block.
+            grasp_key = jax.random.fold_in(key, obs_lib.NUM_EPISODE_UNIFORMS)
+            grasp_u = jax.random.uniform(grasp_key, (obs_lib.NUM_GRASP_UNIFORMS,))
             episode["grasp"] = obs_lib.grasp_from_uniforms(jnp, grasp_u, self.config)
         else:
             episode["grasp"] = jnp.zeros((3,))
@@ -109,7 +113,8 @@ class ToolEnv(Env):
 
         Args:
           episode: `screw_pos`, `screw_yaw`, `qpos`, `noise` and optionally `grasp`, as
-            `sample_episode` returns.
+            `sample_episode` returns. `grasp` moves the tool in the hand only where the
+            config has a moving grasp; a fixed-grasp env ignores it, as the classic env does.
           key: seeds the episodes that follow (auto-reset).
           forward: run MuJoCo's forward pass so that `pipeline_state` holds positions; the
             observation does not need it.
@@ -320,7 +325,9 @@ def make_env(
     Args:
       tool: one of `mjx_toolgym.TOOLS`.
       auto_reset: wrap in `AutoResetEnv` (the default, what training uses); False gives the
-        bare `ToolEnv`, whose episodes end with `done` and stay ended.
+        bare `ToolEnv`, which sets `done` when an episode ends and never resets: stepping it
+        on continues the same physics, and `done` is recomputed at every step (a caller
+        takes an episode's outcome at its first `done`, as `evaluate.run_mjx` does).
       model_path: an MJCF file to use instead of the packaged one.
       impl: the MJX implementation (`MJX_IMPLS`): "jax", or "warp" (needs warp-lang; what it
         supports is MuJoCo Warp's, and the bench measures it beside "jax").

@@ -211,7 +211,7 @@ def export_run(run_dir: str | Path) -> Path:
     """Exports the policy of the latest checkpoint in `run_dir` to `run_dir/policy.npz`."""
     import jax
 
-    from mjx_toolgym.sac.checkpoint import CheckpointManager
+    from mjx_toolgym.sac.checkpoint import CheckpointManager, NoCheckpointError
     from mjx_toolgym.sac.trainer import make_train_config, make_train_fns
     from mjx_toolgym.train import CONFIG_FILE_NAME
 
@@ -223,7 +223,15 @@ def export_run(run_dir: str | Path) -> Path:
     fns = make_train_fns(config)
     template = jax.eval_shape(fns.init, jax.random.PRNGKey(0))
     template = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), template)
-    state, _, _ = CheckpointManager(run_dir / "checkpoints").restore_latest(template, False)
+    try:
+        state, _, _ = CheckpointManager(run_dir / "checkpoints").restore_latest(template, False)
+    except NoCheckpointError as err:
+        raise PolicyFileError(
+            f"{err}: the run has not finished an epoch yet; export it once it has "
+            f"(python -m mjx_toolgym.train --run-dir {run_dir} --resume continues it)"
+        ) from err
+    except ValueError as err:
+        raise PolicyFileError(f"{err}: nothing to export from {run_dir}") from err
     return export_policy(run_dir / "policy.npz", state.actor_params, state.normalizer, config)
 
 

@@ -213,6 +213,40 @@ def tool_spec(tool: str) -> ToolSpec:
     return TOOL_SPECS[tool]
 
 
+def check_reach(config: TaskConfig, tooltip_offset: Any) -> None:
+    """Refuses sampling ranges that would need the end-effector past its servo's bounds.
+
+    `next_ctrl` clips every commanded pose to `CTRL_LOW`..`CTRL_HIGH`, so a start pose past
+    them makes the first zero action a jump, and a screw past them cannot be reached. Both
+    envs call this once they know the tool's tooltip offset (the end-effector sits that far
+    from the tooltip, in any direction the yaw gives it, plus the moving grasp's shift).
+
+    Raises:
+      ValueError: naming the range, its value and the largest this tool allows.
+    """
+    offset = [float(v) for v in tooltip_offset]
+    arm = math.hypot(offset[0], offset[1]) + math.sqrt(2.0) * config.grasp_pos_range
+    reach_xy = CTRL_HIGH[0] - arm
+    for name in ("screw_xy_range", "start_xy_range"):
+        value = getattr(config, name)
+        if value > reach_xy + 1e-12:
+            raise ValueError(
+                f"{name}={value!r} is out of reach: the end-effector sits up to {arm:.3f} m "
+                f"from this tool's tooltip and its servo stops at +-{CTRL_HIGH[0]} m in x and "
+                f"y, so this tool allows at most {reach_xy:.3f}; lower {name}"
+            )
+    # The tooltip is `offset[2]` below (negative) the end-effector whatever the yaw.
+    z_low, z_high = CTRL_LOW[2] + offset[2], CTRL_HIGH[2] + offset[2]
+    for name in ("screw_z_range", "start_z_range"):
+        low, high = getattr(config, name)
+        if low < z_low - 1e-12 or high > z_high + 1e-12:
+            raise ValueError(
+                f"{name}={(low, high)!r} is out of reach: with this tool the end-effector's "
+                f"servo range in z ({CTRL_LOW[2]}, {CTRL_HIGH[2]}) puts the tooltip within "
+                f"({z_low:.3f}, {z_high:.3f}); keep {name} inside it"
+            )
+
+
 def _check_range(name: str, value: Any, low: float, high: float | None = None) -> None:
     if high is None:
         ok = value > low

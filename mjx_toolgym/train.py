@@ -360,8 +360,10 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
     if resume:
         try:
             state, start_epoch, note = manager.restore_latest(state, config.checkpoint_buffer)
+        except checkpoint.NoCheckpointError as err:
+            raise UsageError(f"--resume: {err}; start without --resume") from err
         except ValueError as err:
-            raise UsageError(f"--resume: {err}") from err
+            raise UsageError(f"--resume: {err}; start a new --run-dir") from err
         state = jax.device_put(state, shardings)
         print(note, flush=True)
     else:

@@ -2,12 +2,14 @@
 
 import math
 
+import mujoco
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
 import mjx_toolgym
 from mjx_toolgym.expert import expert_policy
+from mjx_toolgym.tasks import MOVING_GRASP
 
 EPISODES = 100
 
@@ -60,3 +62,43 @@ def test_same_seed_same_episode():
     c, _ = env.reset(seed=6)
     np.testing.assert_array_equal(a, b)
     assert not np.allclose(a, c)
+
+
+@pytest.mark.parametrize("bad_velocity", [np.inf, 1e11])
+def test_diverged_step_is_rolled_back_and_truncated(bad_velocity, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warning to ./MUJOCO_LOG.TXT
+    # MuJoCo resets the Data itself on a bad state (1e11 is finite but past its 1e10 limit),
+    # which leaves the state finite and the screw at its default pose: the env must still
+    # see the divergence, as the MJX env does (tests/test_env.py), and put the episode back.
+    env = mjx_toolgym.make_classic_env("normal_wrench")
+    observation, _ = env.reset(seed=3)
+    qpos, screw_pos = env.data.qpos.copy(), env.data.mocap_pos[0].copy()
+    warning = env.data.warning[mujoco.mjtWarning.mjWARN_BADQVEL]
+    warning.number = 2  # earlier warnings are kept, not overwritten
+    env.data.qvel[0] = bad_velocity
+    after, reward, terminated, truncated, info = env.step(np.zeros(4))
+    assert info["nonfinite"] and truncated and not terminated
+    np.testing.assert_array_equal(env.data.qpos, qpos)
+    np.testing.assert_array_equal(env.data.mocap_pos[0], screw_pos)
+    np.testing.assert_allclose(after, observation, atol=1e-12)
+    assert np.isfinite(reward)
+    assert env.data.warning[mujoco.mjtWarning.mjWARN_BADQVEL].number == 3
+    # The next episode steps normally.
+    env.reset(seed=4)
+    *_, info = env.step(np.zeros(4))
+    assert not info["nonfinite"]
+
+
+def test_fixed_grasp_env_ignores_an_episodes_grasp():
+    # As the MJX env does: only a moving-grasp config moves the tool in the hand.
+    env = mjx_toolgym.make_classic_env("normal_wrench")
+    episode = env.sample_episode(np.random.default_rng(0))
+    plain, _ = env.reset(options={"episode": episode})
+    shifted, _ = env.reset(options={"episode": {**episode, "grasp": np.array([3e-3, -2e-3, 0.05])}})
+    np.testing.assert_array_equal(shifted, plain)
+    moving = mjx_toolgym.make_classic_env("normal_wrench", **MOVING_GRASP)
+    nominal, _ = moving.reset(options={"episode": {**episode, "grasp": np.zeros(3)}})
+    moved, _ = moving.reset(
+        options={"episode": {**episode, "grasp": np.array([3e-3, -2e-3, 0.05])}}
+    )
+    assert not np.allclose(moved, nominal)

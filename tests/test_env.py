@@ -172,3 +172,17 @@ def test_warp_env_steps_as_the_jax_env(grasp):
     np.testing.assert_allclose(warp_run.pipeline_state.xpos, jax_run.pipeline_state.xpos, atol=1e-4)
     if grasp == "moving":  # the grasps differ between envs, so the check above has teeth
         assert float(jnp.std(jax_run.info["grasp"][0, :, 2])) > 1e-3
+
+
+def test_moving_grasp_key_shares_no_block_with_the_episode_draw():
+    # threefry builds element i of a draw of `key` from the block `fold_in(key, i)` (the XOR
+    # of its two words): the grasp's key must come from none of them.
+    env = mjx_toolgym.make_env("normal_wrench", auto_reset=False, **MOVING_GRASP)
+    key = jax.random.PRNGKey(3)
+    bits = set(np.asarray(jax.random.bits(key, (11,), jnp.uint32)).tolist())
+    blocks = [np.asarray(jax.random.fold_in(key, i)) for i in range(20)]
+    reused = [i for i, block in enumerate(blocks) if int(block[0] ^ block[1]) in bits]
+    assert reused == list(range(11))  # the premise: blocks 0-10 are the draw's
+    grasp = env.sample_episode(key)["grasp"]
+    expected_u = jax.random.uniform(blocks[11], (3,))
+    np.testing.assert_allclose(grasp[0], -0.003 + 0.006 * expected_u[0], rtol=1e-5)

@@ -148,3 +148,11 @@ def test_export_cli_writes_the_checkpointed_actor(tmp_path, capsys):
     np.testing.assert_allclose(policy(obs), np.asarray(expected), atol=1e-5)
     assert export_main([str(tmp_path / "nothing")]) == 2
     assert "holds no training run" in capsys.readouterr().err
+    # A run that has not finished an epoch: the fix is export's, not train's.
+    unfinished = tmp_path / "unfinished"
+    unfinished.mkdir()
+    (unfinished / "config.json").write_text(json.dumps({"config": config_record(config)}))
+    assert export_main([str(unfinished)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "has not finished an epoch" in err
+    assert "start without --resume" not in err and not (unfinished / "policy.npz").exists()

@@ -152,7 +152,8 @@ def test_resume_without_checkpoints_is_a_usage_error(tmp_path, capsys):
     )
     assert main(["--run-dir", str(run_dir), "--resume"]) == 2
     err = capsys.readouterr().err.strip()
-    assert "no checkpoint" in err and len(err.splitlines()) == 1
+    assert "no checkpoint" in err and "start without --resume" in err
+    assert len(err.splitlines()) == 1
 
 
 def test_memory_check_refuses_with_the_numbers(monkeypatch, capsys, tmp_path):

@@ -191,7 +191,13 @@ def train_unit(config: trainer.TrainConfig, seeds: list[int], unit_dir: Path) ->
     held_out = trainer.eval_keys(config.eval_episodes)
     start_epoch = 0
     if manager.latest_epoch() is not None:
-        state, start_epoch, note = manager.restore_latest(state, config.checkpoint_buffer)
+        try:
+            state, start_epoch, note = manager.restore_latest(state, config.checkpoint_buffer)
+        except ValueError as err:
+            raise UsageError(
+                f"{unit_dir.name}: {err}; train the unit afresh in new folders with --tag, "
+                f"or move {unit_dir} aside"
+            ) from err
         print(f"{unit_dir.name}: {note}", flush=True)
     unit_dir.mkdir(parents=True, exist_ok=True)
     record_file = unit_dir / "config.json"

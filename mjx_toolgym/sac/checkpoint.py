@@ -16,6 +16,10 @@ import orbax.checkpoint as ocp
 from mjx_toolgym.sac.trainer import TrainState
 
 
+class NoCheckpointError(ValueError):
+    """A checkpoint directory holds no checkpoint (a run that has not finished an epoch)."""
+
+
 def _strip_empty(tree):
     """Drops zero-size leaves (orbax cannot save them; mjx.Data has several)."""
     return jax.tree_util.tree_map(lambda x: None if x.size == 0 else x, tree)
@@ -68,11 +72,13 @@ class CheckpointManager:
           (state, epoch, a one-line note for the user).
 
         Raises:
-          ValueError: no checkpoint could be loaded.
+          NoCheckpointError: the directory holds no checkpoint.
+          ValueError: it holds some, and none of them loaded.
+        (Their messages say what happened; what to do next is the caller's to add.)
         """
         epochs = sorted(self._manager.all_steps(), reverse=True)
         if not epochs:
-            raise ValueError(f"no checkpoint in {self.directory}; start without --resume")
+            raise NoCheckpointError(f"no checkpoint in {self.directory}")
         core = template.replace(replay=None)
         abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, _strip_empty(core))
         for epoch in epochs:
@@ -102,6 +108,4 @@ class CheckpointManager:
             else:
                 note += "; the replay buffer was not checkpointed and starts empty"
             return state, epoch, note
-        raise ValueError(
-            f"every checkpoint in {self.directory} failed to load; start a new --run-dir"
-        )
+        raise ValueError(f"every checkpoint in {self.directory} failed to load")
