@@ -97,7 +97,7 @@ def build_parser(defaults: TrainConfig):
     for field in dataclasses.fields(TrainConfig):
         value = getattr(defaults, field.name)
         help_text = docs.get(field.name, "")
-        if isinstance(value, bool):
+        if field.type == "bool":
             parser.add_argument(
                 _flag(field.name),
                 dest=field.name,
@@ -105,7 +105,7 @@ def build_parser(defaults: TrainConfig):
                 default=value,
                 help=help_text,
             )
-        elif isinstance(value, tuple):
+        elif field.type.startswith("tuple"):
             parser.add_argument(
                 _flag(field.name),
                 dest=field.name,
@@ -115,8 +115,11 @@ def build_parser(defaults: TrainConfig):
                 help=help_text,
             )
         else:
+            # The field's declared type, not the default's: a config file's `init_alpha = 1`
+            # must not make --init-alpha refuse 0.5.
+            kind = {"int": int, "float": float, "str": str}[field.type]
             parser.add_argument(
-                _flag(field.name), dest=field.name, type=type(value), default=value, help=help_text
+                _flag(field.name), dest=field.name, type=kind, default=value, help=help_text
             )
     return parser
 

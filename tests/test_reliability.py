@@ -91,8 +91,15 @@ def test_nonfinite_physics_never_reaches_the_learner(tiny_fns):
     state = state.replace(
         env_state=state.env_state.replace(pipeline_state=data.replace(qvel=poisoned))
     )
+    size_before = int(state.replay.size)
     state, metrics = epoch(state)
     assert float(metrics["nonfinite"]) >= 1  # counted
+    # The rolled-back steps' transitions are left out of the buffer, not written as zeros.
+    steps = config.num_envs * config.steps_per_epoch
+    assert size_before + steps <= config.buffer_capacity  # (no wrap-around in this check)
+    assert int(state.replay.size) == size_before + steps - int(metrics["nonfinite"])
+    filled = np.asarray(state.replay.rows[: int(state.replay.size)])
+    assert not np.any(np.all(filled == 0.0, axis=1))
     assert all(bool(jnp.isfinite(v)) for v in metrics.values())  # losses and Q finite
     for leaf in jax.tree_util.tree_leaves(state.replay):
         assert bool(jnp.all(jnp.isfinite(leaf)))
@@ -119,6 +126,14 @@ def test_corrupt_checkpoint_falls_back_to_the_previous(tiny_fns, tmp_path):
     assert epoch_number == 1 and "epoch 1" in note and "starts empty" in note
     assert any("failed to load" in str(w.message) for w in caught)
     np.testing.assert_array_equal(np.asarray(restored.key), good_key)
+    # The damaged epoch is kept aside, so the resumed run can save epoch 2 again.
+    assert "checkpoints_damaged/2" in note and (tmp_path / "checkpoints_damaged" / "2").is_dir()
+    manager.save(2, restored, with_buffer=False)
+    again, epoch_number, _ = CheckpointManager(tmp_path / "checkpoints").restore_latest(
+        init(jax.random.PRNGKey(0)), False
+    )
+    assert epoch_number == 2
+    np.testing.assert_array_equal(np.asarray(again.key), good_key)
 
 
 def test_learner_blow_up_stops_and_keeps_the_last_checkpoint(tmp_path, capsys):

@@ -237,6 +237,25 @@ def test_replay_wraps_around():
     np.testing.assert_array_equal(state.data.action[:, 1], [5.0, 6.0, 2.0, 3.0, 4.0])
 
 
+def test_replay_insert_leaves_out_rows_not_kept():
+    insert_kept = jax.jit(insert)
+    state = init_replay(5, OBS_SIZE, ACTION_SIZE)
+    state = insert_kept(state, _transitions([1.0, 2.0, 3.0]), jnp.array([True, False, True]))
+    assert (int(state.insert_pos), int(state.size)) == (2, 2)
+    np.testing.assert_array_equal(state.data.reward, [1.0, 3.0, 0.0, 0.0, 0.0])
+    # Kept rows wrap around as a plain insert does; a batch with none kept changes nothing.
+    state = insert_kept(state, _transitions([4.0, 5.0, 6.0, 7.0]), jnp.array([True] * 4))
+    assert (int(state.insert_pos), int(state.size)) == (1, 5)
+    np.testing.assert_array_equal(state.data.reward, [7.0, 3.0, 4.0, 5.0, 6.0])
+    same = insert_kept(state, _transitions([8.0, 9.0]), jnp.array([False, False]))
+    np.testing.assert_array_equal(same.rows, state.rows)
+    assert (int(same.insert_pos), int(same.size)) == (1, 5)
+    # All kept: exactly a plain insert.
+    plain = insert(state, _transitions([8.0, 9.0]))
+    kept = insert_kept(state, _transitions([8.0, 9.0]), jnp.array([True, True]))
+    np.testing.assert_array_equal(kept.rows, plain.rows)
+
+
 def test_replay_samples_only_filled_rows():
     state = insert(init_replay(10, OBS_SIZE, ACTION_SIZE), _transitions([1.0, 2.0, 3.0, 4.0]))
     batch = jax.jit(sample, static_argnums=2)(state, jax.random.PRNGKey(9), 1000)

@@ -236,6 +236,10 @@ def test_eval_keys_are_fixed_and_held_out():
         (["--resume"], "holds no run"),
         (["--grasp-pos-range", "1"], "unrecognized"),
         (["--impl", "cpp"], "impl='cpp'"),
+        (["--actor-lr", "inf"], "actor_lr=inf: must be a finite number"),
+        (["--target-entropy-per-dim", "nan"], "target_entropy_per_dim=nan: must be a finite"),
+        (["--time-limit-s", "nan"], "time_limit_s=nan"),
+        (["--total-steps", str(2**32)], "total_steps=4294967296: must be at most"),
     ],
 )
 def test_bad_values_exit_2(tmp_path, capsys, flags, message):
@@ -250,6 +254,35 @@ def test_config_file_with_unknown_key(tmp_path, capsys):
     bad.write_text('tool = "screwdriver"\nnum_envz = 3\n')
     assert main(["--config", str(bad), "--run-dir", str(tmp_path / "run")]) == 2
     assert "unknown key 'num_envz'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "line, message",
+    [
+        ('anchor = "false"', "anchor='false': must be true or false"),
+        ('discount = "0.9"', "discount='0.9': must be a number"),
+        ("hidden = 256", "hidden=256: must be a list of layer sizes"),
+        ("num_envs = 2.5", "num_envs=2.5: must be an integer"),
+    ],
+)
+def test_config_file_values_of_the_wrong_type(tmp_path, capsys, line, message):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(line + "\n")
+    assert main(["--config", str(bad), "--run-dir", str(tmp_path / "run")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_whole_number_in_a_config_file_keeps_its_flag_a_float(tmp_path):
+    from mjx_toolgym.train import parse_args
+
+    file = tmp_path / "whole.toml"
+    file.write_text("init_alpha = 1\ntime_limit_s = 3600\n")
+    config, *_ = parse_args(["--config", str(file)])
+    assert config.init_alpha == 1.0 and isinstance(config.init_alpha, float)
+    config, *_ = parse_args(["--config", str(file), "--init-alpha", "0.5"])
+    assert config.init_alpha == 0.5 and config.time_limit_s == 3600.0
 
 
 def test_packaged_configs_load():

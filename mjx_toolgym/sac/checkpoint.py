@@ -47,6 +47,7 @@ class CheckpointManager:
         options = ocp.CheckpointManagerOptions(
             max_to_keep=max_to_keep, create=True, enable_async_checkpointing=False
         )
+        self._options = options
         self._manager = ocp.CheckpointManager(
             self.directory, item_names=("state", "replay"), options=options
         )
@@ -62,6 +63,26 @@ class CheckpointManager:
             items["replay"] = ocp.args.StandardSave(state.replay)
         self._manager.save(epoch, args=ocp.args.Composite(**items), force=True)
         self._manager.wait_until_finished()
+
+    def _set_aside(self, epochs: list[int]) -> str:
+        """Moves damaged checkpoints out of the way of the epochs that will be saved again.
+
+        The run resumes from an older epoch and will reach these again, and orbax refuses to
+        save over an existing step; the files are kept beside the folder, not deleted.
+        """
+        aside = self.directory.parent / f"{self.directory.name}_damaged"
+        aside.mkdir(exist_ok=True)
+        moved = []
+        for epoch in epochs:
+            target = aside / str(epoch)
+            while target.exists():
+                target = target.with_name(target.name + "_")
+            (self.directory / str(epoch)).rename(target)
+            moved.append(str(target))
+        self._manager = ocp.CheckpointManager(
+            self.directory, item_names=("state", "replay"), options=self._options
+        )
+        return f"the damaged checkpoint(s) moved to {', '.join(moved)}"
 
     def restore_latest(
         self, template: TrainState, with_buffer: bool
@@ -81,6 +102,7 @@ class CheckpointManager:
             raise NoCheckpointError(f"no checkpoint in {self.directory}")
         core = template.replace(replay=None)
         abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, _strip_empty(core))
+        damaged = []
         for epoch in epochs:
             try:
                 restored = self._manager.restore(
@@ -92,9 +114,12 @@ class CheckpointManager:
                     "trying the previous one",
                     stacklevel=2,
                 )
+                damaged.append(epoch)
                 continue
             state = _refill(restored["state"], core).replace(replay=template.replay)
             note = f"resumed from epoch {epoch} ({self.directory / str(epoch)})"
+            if damaged:
+                note += f"; {self._set_aside(damaged)}"
             has_buffer = (self.directory / str(epoch) / "replay").exists()
             if with_buffer and has_buffer:
                 buffer_abstract = jax.tree_util.tree_map(
@@ -105,6 +130,11 @@ class CheckpointManager:
                 )["replay"]
                 state = state.replace(replay=buffer)
                 note += " with its replay buffer"
+            elif has_buffer:
+                note += (
+                    "; its replay buffer was checkpointed but not asked for "
+                    "(--checkpoint-buffer), so the buffer starts empty"
+                )
             else:
                 note += "; the replay buffer was not checkpointed and starts empty"
             return state, epoch, note

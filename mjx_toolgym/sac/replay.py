@@ -134,16 +134,18 @@ def _capacity(state: ReplayState) -> int:
     return state.rows.shape[0]
 
 
-def insert(state: ReplayState, batch: Transition) -> ReplayState:
+def insert(state: ReplayState, batch: Transition, keep: jax.Array | None = None) -> ReplayState:
     """Writes `batch` at `insert_pos`, wrapping around and overwriting the oldest rows.
 
     Args:
       state: the buffer.
       batch: transitions with a leading axis `n <= capacity` (static).
+      keep: optional `(n,)` booleans; rows where it is False are not written, and the kept
+        ones are written next to each other in their order (all True: the same as None).
 
     Returns:
-      The buffer with `batch` written, `insert_pos` advanced by `n` (mod capacity) and
-      `size = min(size + n, capacity)`.
+      The buffer with the (kept) rows written, `insert_pos` advanced by their number
+      (mod capacity) and `size = min(size + number, capacity)`.
 
     Raises:
       ValueError: `n` exceeds the capacity (rows of one batch would overwrite each other).
@@ -152,11 +154,18 @@ def insert(state: ReplayState, batch: Transition) -> ReplayState:
     n = batch.reward.shape[0]
     if n > capacity:
         raise ValueError(f"cannot insert {n} transitions into a buffer of capacity {capacity}")
-    idx = (state.insert_pos + jnp.arange(n, dtype=jnp.int32)) % capacity
+    if keep is None:
+        offsets, count = jnp.arange(n, dtype=jnp.int32), n
+    else:
+        kept = keep.astype(jnp.int32)
+        offsets, count = jnp.cumsum(kept) - 1, jnp.sum(kept)
+    idx = (state.insert_pos + offsets) % capacity
+    if keep is not None:
+        idx = jnp.where(keep, idx, capacity)  # out of bounds: dropped by the scatter
     return state.replace(
-        rows=state.rows.at[idx].set(pack(batch)),
-        insert_pos=(state.insert_pos + n) % capacity,
-        size=jnp.minimum(state.size + n, capacity),
+        rows=state.rows.at[idx].set(pack(batch), mode="drop"),
+        insert_pos=(state.insert_pos + count) % capacity,
+        size=jnp.minimum(state.size + count, capacity),
     )
 
 

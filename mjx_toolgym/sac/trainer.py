@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from collections.abc import Callable
 from typing import Any
 
@@ -190,6 +191,43 @@ def _fail(field: str, value: Any, fix: str) -> None:
     raise ValueError(f"{field}={value!r}: {fix}")
 
 
+# Env steps are counted in an int32 scalar (`TrainState.env_steps`), on the device.
+MAX_TOTAL_STEPS = 2**31 - 1
+
+
+def _typed(name: str, value: Any, kind: str) -> Any:
+    """`value` as the type `TrainConfig` declares for `name` (`kind`), or a ValueError.
+
+    Config files and saved runs come as TOML and JSON, where `1` may mean `1.0` and a quoted
+    `"false"` is a string that Python would take for true: each value is checked against its
+    field's type before it is used, and whole numbers are accepted for float fields.
+    """
+    if kind == "bool":
+        if not isinstance(value, bool):
+            _fail(name, value, "must be true or false")
+        return value
+    if kind == "str":
+        if not isinstance(value, str):
+            _fail(name, value, "must be a string")
+        return value
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+            _fail(name, value, "must be an integer")
+        return int(value)
+    if kind == "float":
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            _fail(name, value, "must be a number")
+        if not math.isfinite(value):
+            _fail(name, value, "must be a finite number")
+        return float(value)
+    # hidden: tuple[int, ...]
+    if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)):
+        _fail(name, value, "must be a list of layer sizes, e.g. [256, 256]")
+    if any(isinstance(h, bool) or not isinstance(h, numbers.Integral) for h in value):
+        _fail(name, value, "must be a list of integer layer sizes, e.g. [256, 256]")
+    return tuple(int(h) for h in value)
+
+
 def make_train_config(**overrides: Any) -> TrainConfig:
     """Builds a validated `TrainConfig` from overrides of its defaults.
 
@@ -201,8 +239,7 @@ def make_train_config(**overrides: Any) -> TrainConfig:
     for name in overrides:
         if name not in fields:
             _fail(name, overrides[name], f"unknown setting; valid: {', '.join(sorted(fields))}")
-    if "hidden" in overrides:
-        overrides = {**overrides, "hidden": tuple(overrides["hidden"])}
+    overrides = {name: _typed(name, v, fields[name].type) for name, v in overrides.items()}
     config = TrainConfig(**overrides)
     if config.tool not in TOOLS:
         _fail("tool", config.tool, f"choose one of {', '.join(TOOLS)}")
@@ -231,6 +268,14 @@ def make_train_config(**overrides: Any) -> TrainConfig:
         value = getattr(config, name)
         if not isinstance(value, int) or isinstance(value, bool) or value < 0:
             _fail(name, value, "must be a non-negative integer")
+    epoch_steps = config.num_envs * config.steps_per_epoch
+    if config.total_steps > MAX_TOTAL_STEPS - epoch_steps:
+        _fail(
+            "total_steps",
+            config.total_steps,
+            f"must be at most {MAX_TOTAL_STEPS - epoch_steps:,} (env steps are counted in "
+            "int32, and the last epoch may pass total_steps by one epoch); train in shorter runs",
+        )
     if config.seed >= EVAL_SEED_BASE:
         _fail("seed", config.seed, f"must be below {EVAL_SEED_BASE} (held-out eval seeds)")
     if not 0.0 < config.discount < 1.0:
@@ -593,11 +638,7 @@ def make_train_fns(config: TrainConfig, mesh: Any = None) -> TrainFns:
         # A non-finite physics step was rolled back and truncated; its transition says nothing
         # about the dynamics, so it never enters the buffer (its reward is finite regardless).
         valid = next_env_state.metrics["nonfinite"] == 0
-        transition = jax.tree_util.tree_map(
-            lambda x: jnp.where(valid.reshape(-1, *([1] * (x.ndim - 1))), x, jnp.zeros_like(x)),
-            transition,
-        )
-        new_replay = replay.insert(state.replay, transition)
+        new_replay = replay.insert(state.replay, transition, keep=valid)
         normalizer = (
             networks.update_normalizer(state.normalizer, obs)
             if config.normalize_obs
