@@ -1,5 +1,5 @@
-"""Plumbing the command lines share: the user-error type, a one-line argparse, atomic writes,
-package versions and JAX's persistent compilation cache.
+"""Plumbing the command lines share: the user-error type, a one-line argparse, checks of
+output paths, atomic writes, package versions and JAX's persistent compilation cache.
 
 Imports neither jax nor numpy at module level, so `mjx_toolgym.export` (numpy only) can use it.
 """
@@ -34,6 +34,55 @@ def one_line_parser(hint: str = "", **kwargs: Any) -> argparse.ArgumentParser:
             raise UsageError(message + hint)
 
     return OneLineParser(**kwargs)
+
+
+def _probe_folder(flag: str, given: str | Path, folder: Path) -> None:
+    """Writes and removes a file in `folder`, or in its nearest existing ancestor if it does
+    not exist yet (which is then left as it was); UsageError if that fails.
+
+    A real write, not `os.access`: as root that says yes to read-only mounts and to /proc.
+    """
+    import tempfile
+
+    existing = folder.absolute()
+    while not existing.exists():
+        existing = existing.parent
+    if not existing.is_dir():
+        raise UsageError(f"{flag}={str(given)!r}: {existing} is a file, not a folder")
+    try:
+        with tempfile.TemporaryFile(dir=existing):
+            pass
+    except OSError as err:
+        raise UsageError(
+            f"{flag}={str(given)!r}: cannot write in {existing} ({err.strerror or err}); "
+            "choose another place"
+        ) from err
+
+
+def check_out_dir(flag: str, path: str | Path) -> Path:
+    """Checks, before any work, that `path` is, or can be made, a folder to write results in.
+
+    Raises:
+      UsageError: naming the flag, the path and what is wrong with it.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"{flag}={str(path)!r} is a file, not a folder; choose a folder")
+    _probe_folder(flag, path, path)
+    return path
+
+
+def check_out_file(flag: str, path: str | Path) -> Path:
+    """Checks, before any work, that a file can be written at `path` (its folder made then).
+
+    Raises:
+      UsageError: naming the flag, the path and what is wrong with it.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise UsageError(f"{flag}={str(path)!r} is a folder; give a file name inside it")
+    _probe_folder(flag, path, path.parent)
+    return path
 
 
 def atomic_write(path: str | Path, data: str | bytes) -> None:

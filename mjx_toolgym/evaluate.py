@@ -488,7 +488,7 @@ def plan_jobs(args: argparse.Namespace) -> list[Job]:
             if policy.tool == tool:
                 if args.sampled_actions:
                     policy = SampledActions(policy, seed=index)
-                overrides = _policy_task(policy, grasp)
+                overrides = policy_task(policy, grasp)
                 key = (policy_label(policy), policy.anchor, tuple(sorted(overrides.items())))
                 groups.setdefault(key, []).append(policy)
         count = args.episodes or POLICY_INSTANCES
@@ -502,8 +502,13 @@ def plan_jobs(args: argparse.Namespace) -> list[Job]:
     return jobs
 
 
-def _policy_task(policy: Any, grasp: Mapping[str, Any]) -> dict[str, Any]:
-    """The task a policy is judged on: the one it was trained on (its file records it)."""
+def policy_task(policy: Any, grasp: Mapping[str, Any]) -> dict[str, Any]:
+    """The task a policy is judged on: the one it was trained on (its file records it).
+
+    Args:
+      policy: a loaded policy (`export.load_policy`).
+      grasp: task overrides that take precedence (evaluate's `--moving-grasp` and such).
+    """
     recorded = dict(policy.metadata.get("task_overrides", {}))
     recorded.pop("anchor", None)  # the policy's anchor flag decides, see `Job.anchor`
     recorded.setdefault("contact", CONTACT_BEFORE_OPTION)

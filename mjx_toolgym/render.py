@@ -51,7 +51,7 @@ from typing import Any
 
 import numpy as np
 
-from mjx_toolgym._cli import UsageError, one_line_parser
+from mjx_toolgym._cli import UsageError, check_out_dir, check_out_file, one_line_parser
 
 FOLLOW = "follow"
 CAMERAS = (FOLLOW, "closeup", "overview")
@@ -538,8 +538,14 @@ def make_method(
             policy = load_policy(policy_path, tool=tool)
         except PolicyFileError as err:
             raise UsageError(f"--policy: {err}") from err
+        # The task the policy is judged on by evaluate (contact, moving grasp, ...), so its
+        # videos and galleries show the episodes evaluate's numbers describe; files from
+        # before `task_overrides` was recorded keep their training config's two settings.
+        from mjx_toolgym.evaluate import policy_task
+
         trained = policy.metadata.get("train_config", {})
         env_overrides = {k: trained[k] for k in ("episode_length", "noise_scale") if k in trained}
+        env_overrides.update(policy_task(policy, {}))
         env_overrides.update(overrides, anchor=policy.anchor)
         # A run's export is always policy.npz: its folder names it better.
         file = Path(policy_path)
@@ -603,7 +609,7 @@ def make_env(method: Method):
 
 def check_video_path(path: str) -> Path:
     """Refuses an extension other than .gif/.mp4, and .mp4 without imageio-ffmpeg."""
-    out = Path(path)
+    out = check_out_file("--out", path)
     suffix = out.suffix.lower()
     if suffix not in VIDEO_EXTENSIONS:
         raise UsageError(
@@ -785,7 +791,7 @@ def failure_gallery(
     out_dir.mkdir(parents=True, exist_ok=True)
     # Stills of an earlier run would pass for this one's.
     for kind in FAILURE_KINDS:
-        for stale in out_dir.glob(f"{kind}_[0-9][0-9].png"):
+        for stale in out_dir.glob(f"{kind}_[0-9][0-9].png"):  # per_kind <= 99: two digits
             stale.unlink()
     try:
         for index in range(max_episodes):
@@ -896,6 +902,10 @@ def build_parser():
     return parser
 
 
+MAX_PER_KIND = 99
+"""The most gallery stills of one kind (`--per-kind`); their names carry two digits."""
+
+
 def _check_positive(name: str, value: float) -> None:
     if not value > 0:
         raise UsageError(f"--{name}={value!r} must be positive")
@@ -904,8 +914,21 @@ def _check_positive(name: str, value: float) -> None:
 def _check_args(args: Any) -> None:
     for name in ("episodes", "fps", "stride", "per_kind", "max_episodes"):
         _check_positive(name.replace("_", "-"), getattr(args, name))
-    if args.gallery and Path(args.gallery).exists() and not Path(args.gallery).is_dir():
-        raise UsageError(f"--gallery={args.gallery!r} is a file; give a folder")
+    if args.per_kind > MAX_PER_KIND:
+        raise UsageError(
+            f"--per-kind={args.per_kind}: at most {MAX_PER_KIND} stills of a kind (the contact "
+            "sheet holds one row per kind); lower it"
+        )
+    if args.seed < 0:
+        raise UsageError(f"--seed={args.seed}: must be a non-negative integer")
+    if not (math.isfinite(args.yaw_bias) and abs(args.yaw_bias) <= 180.0):
+        raise UsageError(
+            f"--yaw-bias={args.yaw_bias!r}: must be a number of degrees in [-180, 180]"
+        )
+    if args.noise_scale is not None and not math.isfinite(args.noise_scale):
+        raise UsageError(f"--noise-scale={args.noise_scale!r}: must be a finite number")
+    if args.gallery:
+        check_out_dir("--gallery", args.gallery)
     if args.camera not in CAMERAS:
         raise UsageError(f"--camera={args.camera!r}: choose one of {', '.join(CAMERAS)}")
     from mjx_toolgym.assets import load_model

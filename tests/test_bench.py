@@ -15,6 +15,8 @@ from mjx_toolgym import bench
         (["--num-envs", "a"], "--num-envs"),
         (["--tool", "hammer"], "--tool"),
         (["--impl", "cpp"], "--impl"),
+        (["--out", "/proc/bench"], "--out"),
+        (["--out", __file__], "--out"),
     ],
 )
 def test_bad_input_exits_2_naming_the_flag(argv, flag, capsys):
@@ -158,9 +160,16 @@ def test_a_run_stopped_midway_keeps_what_it_measured(tmp_path, monkeypatch):
         raise KeyboardInterrupt  # what a time limit's SIGINT does to the classic part
 
     monkeypatch.setattr(bench, "bench_classic", stopped)
+    # An earlier, complete run's files in the same folder are kept under their time.
+    earlier = '{"complete": true}\n'
+    (tmp_path / "bench_normal_wrench_jax.json").write_text(earlier)
+    (tmp_path / "bench_normal_wrench_jax.md").write_text("earlier table\n")
     argv = ["--num-envs", "2", "--steps", "3", "--repeats", "1", "--out", str(tmp_path)]
     with pytest.raises(KeyboardInterrupt):
         bench.main(argv)
+    (kept_json,) = tmp_path.glob("bench_normal_wrench_jax.2*.json")
+    (kept_md,) = tmp_path.glob("bench_normal_wrench_jax.2*.md")
+    assert kept_json.read_text() == earlier and kept_md.read_text() == "earlier table\n"
     result = json.loads((tmp_path / "bench_normal_wrench_jax.json").read_text())
     assert result["complete"] is False and result["classic"] == []
     (row,) = result["mjx"]

@@ -82,10 +82,10 @@ def test_policies_are_judged_on_their_own_contact(tmp_path):
     path = write_policy(tmp_path / "soft.npz", "normal_wrench")
     policy = load_policy(path)
     assert policy.metadata["task_overrides"]["contact"] == "soft"
-    assert evaluate._policy_task(policy, {})["contact"] == "soft"
+    assert evaluate.policy_task(policy, {})["contact"] == "soft"
     # A file from before the option records none: it was trained on the stiff MJCF contact.
     del policy.metadata["task_overrides"]["contact"]
-    assert evaluate._policy_task(policy, {})["contact"] == "stiff"
+    assert evaluate.policy_task(policy, {})["contact"] == "stiff"
     argv = ["--policy", str(path), "--baseline", "pc", "--episodes", "2", "--contact", "stiff"]
     jobs = evaluate.plan_jobs(evaluate.build_parser().parse_args(argv))
     assert [job.task_overrides["contact"] for job in jobs] == ["stiff", "stiff"]

@@ -17,7 +17,7 @@ from mjx_toolgym.tasks import TOOLS, tool_spec
 REPO = Path(__file__).resolve().parent.parent
 
 
-def write_policy(path, tool, anchor=True):
+def write_policy(path, tool, anchor=True, **train_overrides):
     """An exported policy from freshly initialised (untrained) actor params.
 
     The params are drawn in numpy in the actor's Flax layout (LeCun-normal kernels, zero
@@ -26,7 +26,7 @@ def write_policy(path, tool, anchor=True):
     from mjx_toolgym.sac.networks import init_normalizer
     from mjx_toolgym.sac.trainer import make_train_config
 
-    config = make_train_config(tool=tool, anchor=anchor, hidden=(16, 16))
+    config = make_train_config(tool=tool, anchor=anchor, hidden=(16, 16), **train_overrides)
     rng = np.random.default_rng(0)
     sizes = [15, *config.hidden, 2 * 4]
     mlp = {

@@ -193,6 +193,51 @@ def test_bad_input_exits_2_with_one_line(argv, message, capsys, tmp_path):
     assert not (tmp_path / "x.gif").exists()
 
 
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--seed", "-1"], "--seed=-1: must be a non-negative integer"),
+        (["--yaw-bias", "nan"], "--yaw-bias=nan"),
+        (["--gallery", "G", "--per-kind", "1000"], "--per-kind=1000: at most 99"),
+        (["--out", "/proc/x.gif"], "cannot write in /proc"),
+        (["--out", "DIR"], "is a folder; give a file name inside it"),
+        (["--gallery", "/proc/g"], "--gallery='/proc/g': cannot write in /proc"),
+    ],
+)
+def test_bad_output_and_values_are_refused_before_rendering(argv, message, capsys, tmp_path):
+    argv = [str(tmp_path) if a == "DIR" else str(tmp_path / "g") if a == "G" else a for a in argv]
+    if "--out" not in argv and "--gallery" not in argv:
+        argv += ["--out", str(tmp_path / "x.gif")]
+    assert render.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and err.count("\n") == 1 and message in err
+    assert not (tmp_path / "x.gif").exists() and not (tmp_path / "g").exists()
+
+
+def test_a_policy_renders_on_the_task_evaluate_judges_it_on(tmp_path):
+    from test_evaluate import write_policy
+
+    from mjx_toolgym.evaluate import policy_task
+    from mjx_toolgym.export import load_policy
+    from mjx_toolgym.tasks import MOVING_GRASP
+
+    path = write_policy(
+        tmp_path / "p.npz", "pipe_wrench", moving_grasp=True, contact="stiff", episode_length=60
+    )
+    method = render.make_method(None, str(path), None)
+    assert method.env_overrides == {
+        **policy_task(load_policy(path), {}),
+        "episode_length": 60,
+        "noise_scale": 1.0,
+        "contact": "stiff",
+        **MOVING_GRASP,
+        "anchor": True,
+    }
+    # The command line's settings still win.
+    method = render.make_method(None, str(path), None, overrides={"noise_scale": 0.5})
+    assert method.env_overrides["noise_scale"] == 0.5 and method.env_overrides["contact"] == "stiff"
+
+
 @pytest.mark.skipif(
     importlib.util.find_spec("imageio_ffmpeg") is not None, reason="imageio-ffmpeg installed"
 )

@@ -29,7 +29,45 @@ def test_bad_options_exit_2_before_anything_runs(reproduce, tmp_path, capsys):
     assert reproduce.main(["--set", 'impl="warp"', "--tag", "w", "--runs-dir", str(runs)]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "impl='warp'" in err
+    # Seeds, the instance count and the output folder are checked before any training.
+    for argv, message in (
+        (["--seeds", "0", "0"], "--seeds 0 0: give each seed once"),
+        (["--seeds", "1073741824"], "--seeds: 1073741824 is out of range"),
+        (["--seeds", "-1"], "--seeds: -1 is out of range"),
+        (["--eval-episodes", "0"], "--eval-episodes=0: must be a positive"),
+        (["--out", "/proc/out"], "--out='/proc/out': cannot write in /proc"),
+        (["--out", __file__], "is a file, not a folder"),
+    ):
+        assert reproduce.main(["--quick", *argv, "--runs-dir", str(runs)]) == 2, argv
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and message in err, (argv, err)
     assert not runs.exists()
+
+
+def test_a_unit_is_not_resumed_or_skipped_under_other_seeds(reproduce, tmp_path, capsys):
+    unit = tmp_path / "runs" / "normal_wrench_anchor"
+    unit.mkdir(parents=True)
+    record = {"unit": unit.name, "seeds": [0, 1, 2], "env_steps_per_seed": 10**9}
+    (unit / "done.json").write_text(json.dumps(record))
+    from mjx_toolgym.sac.trainer import make_train_config
+    from mjx_toolgym.train import config_record
+
+    config = make_train_config(**reproduce.QUICK, tool="normal_wrench", anchor=True)
+    saved = {"config": config_record(config), "seeds": [0, 1, 2]}
+    (unit / "config.json").write_text(json.dumps(saved))
+    argv = ["--quick", "--tools", "normal_wrench", "--anchor", "with", "--skip-eval"]
+    argv += ["--runs-dir", str(tmp_path / "runs"), "--out", str(tmp_path / "out")]
+    assert reproduce.main([*argv, "--seeds", "0", "1", "2", "3"]) == 2
+    err = capsys.readouterr().err
+    assert "--seeds 0 1 2 3 differ from the seeds 0 1 2" in err and err.count("\n") == 1
+    assert json.loads((unit / "done.json").read_text()) == record
+    # A damaged record names itself, for training and for --eval-only alike.
+    (unit / "done.json").write_text('{"unit": "normal_wr')
+    for extra in ([], ["--eval-only"]):
+        args = [a for a in argv if a != "--skip-eval"] + extra
+        assert reproduce.main(args) == 2
+        err = capsys.readouterr().err
+        assert "done.json is damaged" in err and err.count("\n") == 1
 
 
 def test_select_best_needs_the_best_policy_files(reproduce, tmp_path, capsys):

@@ -29,7 +29,13 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from mjx_toolgym._cli import UsageError, enable_compile_cache, one_line_parser
+from mjx_toolgym._cli import (
+    UsageError,
+    atomic_write,
+    check_out_dir,
+    enable_compile_cache,
+    one_line_parser,
+)
 from mjx_toolgym.evaluate import PHYSICS
 from mjx_toolgym.export import export_policy, load_policy
 from mjx_toolgym.sac import checkpoint, trainer
@@ -95,22 +101,45 @@ DONE_FILE = "done.json"
 
 
 def finished_record(unit_dir: Path) -> dict[str, Any] | None:
-    """The record `train_unit` wrote when `unit_dir` finished, or None if it has not."""
+    """The record `train_unit` wrote when `unit_dir` finished, or None if it has not.
+
+    Raises:
+      UsageError: the record is damaged (not JSON, or without the fields the grid reads).
+    """
     done_file = unit_dir / DONE_FILE
-    return json.loads(done_file.read_text()) if done_file.is_file() else None
+    if not done_file.is_file():
+        return None
+    try:
+        record = json.loads(done_file.read_text())
+        for key in ("unit", "seeds", "env_steps_per_seed"):
+            record[key]
+    except (json.JSONDecodeError, KeyError, TypeError) as err:
+        raise UsageError(
+            f"{done_file} is damaged ({type(err).__name__}: {err}); move it aside, and the unit "
+            "resumes from its last checkpoint and writes it again"
+        ) from err
+    return record
 
 
-def check_unit_config(unit_dir: Path, config: trainer.TrainConfig) -> None:
-    """Refuses to resume, extend or skip a unit that was trained with other settings.
+def check_unit_config(unit_dir: Path, config: trainer.TrainConfig, seeds: list[int]) -> None:
+    """Refuses to resume, extend or skip a unit that was trained with other settings or seeds.
 
     Raises:
       UsageError: a defining setting differs from the one `unit_dir/config.json` records
-        (`train.first_changed_setting` says how an older record is read).
+        (`train.first_changed_setting` says how an older record is read), or the seeds do:
+        a unit's state is one stack of its seeds, in their order.
     """
     saved_file = unit_dir / "config.json"
     if not saved_file.is_file():
         return
     saved = read_saved_config(saved_file, "move the unit away")
+    saved_seeds = json.loads(saved_file.read_text()).get("seeds")
+    if saved_seeds is not None and list(saved_seeds) != list(seeds):
+        raise UsageError(
+            f"{unit_dir.name}: --seeds {' '.join(map(str, seeds))} differ from the seeds "
+            f"{' '.join(map(str, saved_seeds))} that unit was trained with ({saved_file}); "
+            "pass those, or a new --tag or --runs-dir for other seeds"
+        )
     changed = first_changed_setting(saved, config)
     if changed is not None:
         key, value, before = changed
@@ -119,6 +148,22 @@ def check_unit_config(unit_dir: Path, config: trainer.TrainConfig) -> None:
             f"trained with ({saved_file}); pass the same setting, or a new --tag or "
             "--runs-dir for the new one"
         )
+
+
+def check_seeds(seeds: list[int]) -> None:
+    """Refuses repeated seeds and seeds outside the training range (held-out keys above it).
+
+    Raises:
+      UsageError: naming the seed and the range.
+    """
+    if len(set(seeds)) != len(seeds):
+        raise UsageError(f"--seeds {' '.join(map(str, seeds))}: give each seed once")
+    for seed in seeds:
+        if not 0 <= seed < trainer.EVAL_SEED_BASE:
+            raise UsageError(
+                f"--seeds: {seed} is out of range; seeds are integers in [0, "
+                f"{trainer.EVAL_SEED_BASE}) (the held-out evaluation's keys start there)"
+            )
 
 
 BEST_POLICY = "policy_best.npz"
@@ -161,7 +206,7 @@ def train_unit(config: trainer.TrainConfig, seeds: list[int], unit_dir: Path) ->
     Returns:
       The unit's record: env steps per seed, wall time, device, final held-out evaluation.
     """
-    check_unit_config(unit_dir, config)
+    check_unit_config(unit_dir, config, seeds)
     done = finished_record(unit_dir)
     if done is not None and done["env_steps_per_seed"] >= config.total_steps:
         print(f"{unit_dir.name}: done already, skipping", flush=True)
@@ -274,7 +319,7 @@ def train_unit(config: trainer.TrainConfig, seeds: list[int], unit_dir: Path) ->
         "final_eval": final_eval,
         "finished": datetime.datetime.now().isoformat(timespec="seconds"),
     }
-    (unit_dir / DONE_FILE).write_text(json.dumps(record, indent=2))
+    atomic_write(unit_dir / DONE_FILE, json.dumps(record, indent=2))  # a kill leaves no half
     return record
 
 
@@ -308,7 +353,7 @@ def evaluate_grid(
             argv += ["--moving-grasp"]
         if contact is not None:
             argv += ["--contact", contact]
-        if episodes:
+        if episodes is not None:
             argv += ["--episodes", str(episodes)]
         print("evaluating: python -m mjx_toolgym.evaluate " + " ".join(argv), flush=True)
         code = evaluate.main(argv)
@@ -417,6 +462,14 @@ def run(args: argparse.Namespace) -> int:
     base.update(parse_settings(args.set))
     if args.tag and (not args.tag.replace("_", "").isalnum() or not args.tag.isascii()):
         raise UsageError(f"--tag={args.tag!r}: use letters, digits and _ only (a folder suffix)")
+    check_seeds(args.seeds)
+    if args.eval_episodes is not None and args.eval_episodes <= 0:
+        raise UsageError(
+            f"--eval-episodes={args.eval_episodes}: must be a positive number of instances "
+            "(leave it out for the protocol's counts)"
+        )
+    # Before any training: the summary and the tables go there once the units are done.
+    check_out_dir("--out", args.out)
     anchors = {"both": (True, False), "with": (True,), "without": (False,)}[args.anchor]
     grasps = [True] if args.only_moving_grasp else [False, True] if args.moving_grasp else [False]
     runs_dir = Path(args.runs_dir)
