@@ -48,6 +48,7 @@ from mjx_toolgym import obs as obs_lib
 from mjx_toolgym._cli import (
     UsageError,
     atomic_write,
+    check_out_dir,
     enable_compile_cache,
     one_line_parser,
     package_versions,
@@ -516,10 +517,8 @@ def policy_task(policy: Any, grasp: Mapping[str, Any]) -> dict[str, Any]:
 
 
 def _check_out(out: str) -> Path:
-    path = Path(out)
-    if path.exists() and not path.is_dir():
-        raise UsageError(f"--out={out!r} is a file, not a folder; choose a folder for the results")
-    return path
+    # Before any episode runs: a folder that cannot be written fails now, not after them.
+    return check_out_dir("--out", out)
 
 
 def _percent(value: float) -> str:

@@ -174,6 +174,14 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, needle):
     assert not out.exists()
 
 
+def test_an_out_folder_that_cannot_be_written_is_refused_before_any_episode(capsys):
+    assert main(["--baseline", "pc", "--episodes", "2", "--out", "/proc/results"]) == 2
+    err = capsys.readouterr().err
+    assert "--out='/proc/results': cannot write in /proc" in err and err.count("\n") == 1
+    assert main(["--baseline", "pc", "--episodes", "2", "--out", __file__]) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err
+
+
 def test_policy_for_another_tool_is_refused(tmp_path, capsys, policies):
     argv = ["--policy", str(policies["anchor"]), "--tool", "screwdriver", "--out", str(tmp_path)]
     assert main(argv) == 2
