@@ -30,8 +30,10 @@ and pools their timed epochs (`compare_over_seeds`). A small run:
   the buffer donated, as the CLI runs them), each timed until ready; the first call holds
   the compile, untimed ones follow until the timed window starts where brax's does in the
   episodes (`project_untimed_epochs`), and `--train-epochs` later calls are the steady
-  state (median). Compile is
-  `first epoch - steady epoch`. `--train-update-order both` times it in each
+  state (their mean, as brax's is: its rate over the same window). Compile is estimated
+  as `first epoch - steady epoch`, which reads low by up to the gradient share of an epoch:
+  the first epoch skips its gradient steps until `learning_starts` (brax prefills apart).
+  `--train-update-order both` times it in each
   `TrainConfig.update_order` (result keys `project` and `project_simultaneous`), and each
   `--train-variant learn_gate=select,critic_layout=separate` (repeatable; the fields of
   `VARIANT_FIELDS`) times one more build of it beside the default (result key
@@ -696,7 +698,9 @@ def bench_project_sac(
     for _ in range(settings["timed_epochs"]):
         (state, _), seconds = _timed(epoch_fn, state)
         times.append(seconds)
-    epoch_s = statistics.median(times)
+    # The mean, as brax's steady rate is (its env steps over its wall time in the window):
+    # until the twenty-first session this was the median, a different statistic.
+    epoch_s = statistics.fmean(times)
     per_epoch = config.num_envs * config.steps_per_epoch
     return {
         "init_s": warm.init_s,

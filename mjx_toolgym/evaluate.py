@@ -323,8 +323,11 @@ class SampledActions:
 
     Not the paper's protocol (which, like tianshou's SAC, runs the mean action); it shows how
     much of a policy's success its exploration noise carries. The generator is seeded with
-    `seed` and restarted before every run, so each engine sees the same stream of draws (the
-    draws still land on different states once the engines' trajectories part).
+    `seed` and restarted before every run, so a run is repeatable, but the two engines do not
+    share draws: classic MuJoCo asks for one instance's action at a time and MJX for the
+    whole batch's at once, so the same draw lands on another (instance, step) from the first
+    step on. Under sampled actions `--physics both` compares the engines and the noise
+    together; with the mean action (the default) it compares the engines alone.
     """
 
     def __init__(self, policy: Any, seed: int):
@@ -492,6 +495,7 @@ def plan_jobs(args: argparse.Namespace) -> list[Job]:
                 overrides = policy_task(policy, grasp)
                 key = (policy_label(policy), policy.anchor, tuple(sorted(overrides.items())))
                 groups.setdefault(key, []).append(policy)
+        _check_one_task_per_label(tool, groups)
         count = args.episodes or POLICY_INSTANCES
         for (label, anchor, overrides), group in groups.items():
             episodes = eval_episodes(tool, count, **dict(overrides))
@@ -501,6 +505,27 @@ def plan_jobs(args: argparse.Namespace) -> list[Job]:
             runs = baseline_runs(name, tool, args.episodes or BASELINE_INSTANCES, **grasp)
             jobs.append(Job(BASELINE_LABELS[name], tool, True, runs, grasp))
     return jobs
+
+
+def _check_one_task_per_label(tool: str, groups: Mapping[tuple[str, bool, tuple], Any]) -> None:
+    """Refuses policies of one label (one table row) that are judged on different tasks.
+
+    The results are one row per (tool, method label, physics): two such groups would give
+    the tool twice in the means and one of them only in the engines' gaps.
+    """
+    seen: dict[str, tuple[bool, dict[str, Any]]] = {}
+    for label, anchor, overrides in groups:
+        if label not in seen:
+            seen[label] = (anchor, dict(overrides))
+            continue
+        first_anchor, first = seen[label]
+        other = dict(overrides)
+        diff = next((k for k in sorted({*first, *other}) if first.get(k) != other.get(k)), None)
+        what = f"{diff}: {first.get(diff)!r} and {other.get(diff)!r}" if diff else "anchor"
+        raise UsageError(
+            f"--policy: the {label!r} policies for {tool} were trained on different tasks "
+            f"({what}); evaluate them in separate runs, so each row holds one task"
+        )
 
 
 def policy_task(policy: Any, grasp: Mapping[str, Any]) -> dict[str, Any]:

@@ -182,6 +182,17 @@ def test_an_out_folder_that_cannot_be_written_is_refused_before_any_episode(caps
     assert "is a file, not a folder" in capsys.readouterr().err
 
 
+def test_one_row_holds_policies_of_one_task(tmp_path, capsys):
+    soft = write_policy(tmp_path / "soft.npz", "normal_wrench")
+    stiff = write_policy(tmp_path / "stiff.npz", "normal_wrench", contact="stiff")
+    out = tmp_path / "out"
+    argv = ["--policy", str(soft), "--policy", str(stiff), "--episodes", "2", "--out", str(out)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert "trained on different tasks (contact: 'soft' and 'stiff')" in err
+    assert err.count("\n") == 1 and not out.exists()
+
+
 def test_policy_for_another_tool_is_refused(tmp_path, capsys, policies):
     argv = ["--policy", str(policies["anchor"]), "--tool", "screwdriver", "--out", str(tmp_path)]
     assert main(argv) == 2
