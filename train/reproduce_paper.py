@@ -111,9 +111,10 @@ def finished_record(unit_dir: Path) -> dict[str, Any] | None:
         return None
     try:
         record = json.loads(done_file.read_text())
-        for key in ("unit", "seeds", "env_steps_per_seed"):
+        for key in ("seeds", "env_steps_per_seed"):
             record[key]
-    except (json.JSONDecodeError, KeyError, TypeError) as err:
+        record.setdefault("unit", unit_dir.name)  # what `train_unit` writes there
+    except (json.JSONDecodeError, KeyError, TypeError, AttributeError) as err:
         raise UsageError(
             f"{done_file} is damaged ({type(err).__name__}: {err}); move it aside, and the unit "
             "resumes from its last checkpoint and writes it again"
