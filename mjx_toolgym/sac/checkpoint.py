@@ -79,6 +79,7 @@ class CheckpointManager:
                 target = target.with_name(target.name + "_")
             (self.directory / str(epoch)).rename(target)
             moved.append(str(target))
+        self._manager.close()  # it still lists the moved steps: start a fresh one
         self._manager = ocp.CheckpointManager(
             self.directory, item_names=("state", "replay"), options=self._options
         )
