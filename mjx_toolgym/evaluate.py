@@ -513,13 +513,12 @@ def _check_one_task_per_label(tool: str, groups: Mapping[tuple[str, bool, tuple]
     The results are one row per (tool, method label, physics): two such groups would give
     the tool twice in the means and one of them only in the engines' gaps.
     """
-    seen: dict[str, tuple[bool, dict[str, Any]]] = {}
-    for label, anchor, overrides in groups:
+    seen: dict[str, dict[str, Any]] = {}
+    for label, _, overrides in groups:
         if label not in seen:
-            seen[label] = (anchor, dict(overrides))
+            seen[label] = dict(overrides)
             continue
-        first_anchor, first = seen[label]
-        other = dict(overrides)
+        first, other = seen[label], dict(overrides)
         diff = next((k for k in sorted({*first, *other}) if first.get(k) != other.get(k)), None)
         what = f"{diff}: {first.get(diff)!r} and {other.get(diff)!r}" if diff else "anchor"
         raise UsageError(

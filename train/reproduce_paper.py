@@ -160,11 +160,10 @@ def check_seeds(seeds: list[int]) -> None:
     if len(set(seeds)) != len(seeds):
         raise UsageError(f"--seeds {' '.join(map(str, seeds))}: give each seed once")
     for seed in seeds:
-        if not 0 <= seed < trainer.EVAL_SEED_BASE:
-            raise UsageError(
-                f"--seeds: {seed} is out of range; seeds are integers in [0, "
-                f"{trainer.EVAL_SEED_BASE}) (the held-out evaluation's keys start there)"
-            )
+        try:
+            trainer.make_train_config(seed=seed)  # TrainConfig's own range for a seed
+        except ValueError as err:
+            raise UsageError(f"--seeds: {seed} is out of range ({err})") from err
 
 
 BEST_POLICY = "policy_best.npz"

@@ -44,12 +44,14 @@ class CheckpointManager:
 
     def __init__(self, directory: Path, max_to_keep: int = 3):
         self.directory = Path(directory).absolute()
-        options = ocp.CheckpointManagerOptions(
+        self._options = ocp.CheckpointManagerOptions(
             max_to_keep=max_to_keep, create=True, enable_async_checkpointing=False
         )
-        self._options = options
-        self._manager = ocp.CheckpointManager(
-            self.directory, item_names=("state", "replay"), options=options
+        self._manager = self._open()
+
+    def _open(self) -> ocp.CheckpointManager:
+        return ocp.CheckpointManager(
+            self.directory, item_names=("state", "replay"), options=self._options
         )
 
     def latest_epoch(self) -> int | None:
@@ -80,9 +82,7 @@ class CheckpointManager:
             (self.directory / str(epoch)).rename(target)
             moved.append(str(target))
         self._manager.close()  # it still lists the moved steps: start a fresh one
-        self._manager = ocp.CheckpointManager(
-            self.directory, item_names=("state", "replay"), options=self._options
-        )
+        self._manager = self._open()
         return f"the damaged checkpoint(s) moved to {', '.join(moved)}"
 
     def restore_latest(

@@ -23,8 +23,9 @@ class MetricsLogger:
         purge_step = None
         if resume:
             lines = self.path.read_text().splitlines() if self.path.exists() else []
-            kept = [line for line in lines if line.strip()]
-            kept = [line for line in kept if json.loads(line)["epoch"] <= start_epoch]
+            kept = [
+                line for line in lines if line.strip() and json.loads(line)["epoch"] <= start_epoch
+            ]
             self.path.write_text("".join(line + "\n" for line in kept))
             # TensorBoard drops the events at steps >= purge_step: the ones after the kept rows.
             last = json.loads(kept[-1]) if kept else None

@@ -252,9 +252,10 @@ def make_train_config(**overrides: Any) -> TrainConfig:
         "eval_episodes",
         "episode_length",
     )
+    # (Types are `_typed`'s: every int field is an int here.)
     for name in positive:
         value = getattr(config, name)
-        if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+        if value <= 0:
             _fail(name, value, "must be a positive integer")
     for name in (
         "grad_steps_per_env_step",
@@ -266,7 +267,7 @@ def make_train_config(**overrides: Any) -> TrainConfig:
         "devices",
     ):
         value = getattr(config, name)
-        if not isinstance(value, int) or isinstance(value, bool) or value < 0:
+        if value < 0:
             _fail(name, value, "must be a non-negative integer")
     epoch_steps = config.num_envs * config.steps_per_epoch
     if config.total_steps > MAX_TOTAL_STEPS - epoch_steps:
