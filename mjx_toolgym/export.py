@@ -270,14 +270,22 @@ def export_run(run_dir: str | Path, out: str | Path | None = None, log: Any = pr
 
 
 def _check_not_newer(out: Path, env_steps: int, checkpoint: str) -> None:
-    """Refuses to replace a policy file that holds an actor trained for longer."""
+    """Refuses to replace a policy file that holds an actor trained for longer (or unknown)."""
     if not out.is_file():
         return
     try:
         recorded = load_policy(out).metadata.get("env_steps")
     except PolicyFileError:
         return  # not a policy (or a damaged one): nothing of value to keep
-    if recorded is not None and recorded > env_steps:
+    if recorded is None:
+        # Written before export recorded env_steps, or by export_policy without them: the
+        # checkpoint's actor may be the older one, so the file is not ours to replace.
+        raise PolicyFileError(
+            f"{out} holds an actor whose training length is not recorded, so export cannot "
+            f"tell whether the newest loadable checkpoint ({checkpoint}) is newer; it is "
+            "kept. Move it aside, or write the checkpoint's actor elsewhere with --out PATH"
+        )
+    if recorded > env_steps:
         raise PolicyFileError(
             f"{out} holds an actor trained for {recorded:,} env steps, more than the newest "
             f"loadable checkpoint ({checkpoint}); it is kept. Write the checkpoint's actor "

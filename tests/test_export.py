@@ -195,6 +195,33 @@ def test_export_keeps_a_newer_policy_when_the_newest_checkpoint_is_damaged(tmp_p
     assert load_policy(older).metadata["env_steps"] == 40
 
 
+def test_export_keeps_a_policy_whose_training_length_is_not_recorded(tmp_path, capsys):
+    from mjx_toolgym.sac.checkpoint import CheckpointManager
+    from mjx_toolgym.train import config_record
+
+    config = trainer.make_train_config(
+        num_envs=2, hidden=(16, 16), buffer_capacity=64, batch_size=8, learning_starts=8
+    )
+    state = jax.jit(trainer.make_train_fns(config).init)(jax.random.PRNGKey(5))
+    run_dir = tmp_path / "run"
+    CheckpointManager(run_dir / "checkpoints").save(
+        1, state.replace(env_steps=jnp.asarray(40, state.env_steps.dtype)), False
+    )
+    (run_dir / "config.json").write_text(json.dumps({"config": config_record(config)}))
+    policy_file = run_dir / "policy.npz"
+    export_policy(policy_file, state.actor_params, state.normalizer, config)  # no env_steps
+    assert load_policy(policy_file).metadata["env_steps"] is None
+    written = policy_file.read_bytes()
+    assert export_main([str(run_dir)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "training length is not recorded" in err and "(epoch 1, 40 env steps)" in err
+    assert "--out PATH" in err and len(err.splitlines()) == 1
+    assert policy_file.read_bytes() == written
+    policy_file.unlink()  # moved aside by the user: export now writes it
+    assert export_main([str(run_dir)]) == 0
+    assert load_policy(policy_file).metadata["env_steps"] == 40
+
+
 @pytest.mark.parametrize(
     ("record", "needle"),
     [
