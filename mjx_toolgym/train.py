@@ -154,15 +154,62 @@ def parse_args(argv: Sequence[str]) -> tuple[TrainConfig, Path, bool, dict[str, 
         defaults = make_train_config(**file_values)
     except ValueError as err:
         raise UsageError(f"--config={known.config!r}: {err}") from err
-    parser = build_parser(defaults)
-    args = parser.parse_args(argv)
+    config, args = _config_from_flags(defaults, argv)
+    run_dir = Path(args.run_dir) if args.run_dir else default_run_dir(config)
+    saved = saved_settings(run_dir) if args.resume else None
+    if saved is not None:
+        # A resumed run keeps its own settings: the saved ones are the defaults, so a bare
+        # `--resume` continues any run, and a flag given differs only where it is given.
+        try:
+            resumed_defaults = make_train_config(**{**saved, **file_values})
+        except ValueError:
+            pass  # a record this version refuses: check_run_dir names the differing setting
+        else:
+            config, args = _config_from_flags(resumed_defaults, argv)
+    return config, run_dir, args.resume, {"config_file": known.config}
+
+
+def _config_from_flags(defaults: TrainConfig, argv: Sequence[str]) -> tuple[TrainConfig, Any]:
+    """The validated config of `argv` over `defaults`, and the parsed arguments."""
+    args = build_parser(defaults).parse_args(argv)
     values = {k: v for k, v in vars(args).items() if k not in CLI_ONLY}
     try:
-        config = make_train_config(**values)
+        return make_train_config(**values), args
     except ValueError as err:
-        raise UsageError(str(err)) from err
-    run_dir = Path(args.run_dir) if args.run_dir else default_run_dir(config)
-    return config, run_dir, args.resume, {"config_file": known.config}
+        raise UsageError(_name_the_flag(str(err))) from err
+
+
+def _name_the_flag(message: str) -> str:
+    """`num_envs=-4: ...` (the config's words) as `--num-envs=-4: ...` (the user's)."""
+    name, sep, rest = message.partition("=")
+    if sep and name in {f.name for f in dataclasses.fields(TrainConfig)}:
+        return _flag(name) + sep + rest
+    return message
+
+
+def saved_settings(run_dir: Path) -> dict[str, Any] | None:
+    """The settings of the run saved in `run_dir`, as `make_train_config` keywords.
+
+    A setting the record lacks was added after the run was written, so the run had its
+    default (`contact`: `CONTACT_BEFORE_OPTION`); a key this version does not know is
+    dropped.
+
+    Returns:
+      The settings, or None if `run_dir` holds no readable run record.
+    """
+    try:
+        saved = json.loads((run_dir / CONFIG_FILE_NAME).read_text())["config"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None  # no run, or a damaged record: check_run_dir says which
+    if not isinstance(saved, dict):
+        return None
+    known = {f.name for f in dataclasses.fields(TrainConfig)}
+    return {k: v for k, v in _filled_record(saved).items() if k in known}
+
+
+def _filled_record(saved: dict[str, Any]) -> dict[str, Any]:
+    """A saved run's record with the settings added after it was written at their value then."""
+    return {**config_record(TrainConfig()), "contact": CONTACT_BEFORE_OPTION, **saved}
 
 
 RUN_PACKAGES = (
@@ -214,9 +261,16 @@ def check_run_dir(run_dir: Path, config: TrainConfig, resume: bool) -> None:
         return
     saved = read_saved_config(saved_file, "choose a new --run-dir")
     if not resume:
+        held = f"already holds a run (tool={saved.get('tool')!r}, seed={saved.get('seed')!r})"
+        if latest_checkpoint_epoch(run_dir) is None:
+            raise UsageError(
+                f"--run-dir={str(run_dir)!r} {held} that stopped before its first checkpoint, "
+                f"so there is nothing to resume; move or delete {run_dir} to start afresh "
+                "there, or choose another --run-dir"
+            )
         raise UsageError(
-            f"--run-dir={str(run_dir)!r} already holds a run (tool={saved.get('tool')!r}, "
-            f"seed={saved.get('seed')!r}); pass --resume to continue it or choose another --run-dir"
+            f"--run-dir={str(run_dir)!r} {held}; pass --resume to continue it or choose "
+            "another --run-dir"
         )
     changed = first_changed_setting(saved, config)
     if changed is not None:
@@ -225,6 +279,16 @@ def check_run_dir(run_dir: Path, config: TrainConfig, resume: bool) -> None:
             f"--resume: {key}={value!r} differs from the saved run's {before!r} in "
             f"{run_dir}; use the saved value or a new --run-dir"
         )
+
+
+def latest_checkpoint_epoch(run_dir: Path) -> int | None:
+    """The newest checkpointed epoch of the run in `run_dir` (None: none), creating nothing."""
+    checkpoints = (run_dir / "checkpoints").absolute()
+    if not checkpoints.is_dir():
+        return None
+    from mjx_toolgym.sac.checkpoint import CheckpointManager
+
+    return CheckpointManager(checkpoints).latest_epoch()
 
 
 RESUMABLE_SETTINGS = frozenset(
@@ -253,7 +317,7 @@ def first_changed_setting(saved: dict[str, Any], config: TrainConfig) -> tuple |
     Returns:
       (name, value in `config`, value the run had), or None if the run matches.
     """
-    record = {**config_record(TrainConfig()), "contact": CONTACT_BEFORE_OPTION, **saved}
+    record = _filled_record(saved)
     for key, value in config_record(config).items():
         if key not in RESUMABLE_SETTINGS and record.get(key) != value:
             return key, value, record.get(key)
@@ -298,6 +362,12 @@ def check_memory(
         f"{config.num_envs:,} envs = {env_bytes / 2**20:.1f} MiB (x2 while stepping)",
         flush=True,
     )
+    if config.checkpoint_buffer:
+        print(
+            f"--checkpoint-buffer: every checkpoint also holds the replay buffer "
+            f"({buffer_bytes / 2**20:.1f} MiB), so a resumed run continues bit-exactly",
+            flush=True,
+        )
     free = replay.device_free_bytes(device) * num_devices
     try:
         replay.check_fits(buffer_bytes, free, "the replay buffer")
@@ -313,6 +383,71 @@ def check_memory(
             f"buffer_capacity={config.buffer_capacity}, num_envs={config.num_envs}: {err}"
         ) from err
     return buffer_bytes, env_bytes
+
+
+def check_resumable(run_dir: Path, config: TrainConfig) -> None:
+    """Refuses a `--resume` with no checkpoint to start from or no epoch left to train.
+
+    Raises:
+      UsageError: the run stopped before its first checkpoint, or its newest checkpoint has
+        reached `config.num_epochs` (a resume would train nothing yet rewrite the run's
+        final files); the message says what to do instead.
+    """
+    latest = latest_checkpoint_epoch(run_dir)
+    if latest is None:
+        raise UsageError(
+            f"--resume: no checkpoint in {run_dir / 'checkpoints'}: the run stopped before its "
+            f"first one, so there is nothing to resume; move or delete {run_dir} and start "
+            "without --resume to train afresh there, or choose another --run-dir"
+        )
+    if latest >= config.num_epochs:
+        done = latest * config.num_envs * config.steps_per_epoch
+        raise UsageError(
+            f"--resume: --total-steps={config.total_steps:,} is already done in {run_dir} "
+            f"(checkpoint of epoch {latest} of {config.num_epochs}, {done:,} env steps); pass "
+            "a larger --total-steps to train it on"
+        )
+
+
+def record_resume(run_dir: Path, config: TrainConfig, from_epoch: int, device: str) -> None:
+    """Brings the run's config file up to the resumed run's settings.
+
+    Only `RESUMABLE_SETTINGS` can differ (check_run_dir refused the rest), but they are what
+    `export` and a later `--resume` read: a run extended with a larger `--total-steps` must
+    not keep the old one. Each resume is listed under `resumes` with its package versions.
+    """
+    saved_file = run_dir / CONFIG_FILE_NAME
+    record = json.loads(saved_file.read_text())  # read by check_run_dir already
+    record["config"] = config_record(config)
+    record.setdefault("resumes", []).append(
+        {
+            "at": datetime.datetime.now().isoformat(timespec="seconds"),
+            "from_epoch": from_epoch,
+            "versions": package_versions(RUN_PACKAGES),
+            "device": device,
+        }
+    )
+    atomic_write(saved_file, json.dumps(record, indent=2))
+
+
+def no_learning_warning(config: TrainConfig, buffered: int, epochs_left: int) -> str:
+    """A warning when the run will take no gradient step ("" when it will take some).
+
+    Gradient steps start once the buffer holds `max(learning_starts, batch_size)`
+    transitions; a run that collects fewer (a short run, or a resume whose buffer was not
+    checkpointed and starts empty) only acts.
+    """
+    needed = max(config.learning_starts, config.batch_size)
+    collected = min(
+        config.buffer_capacity, buffered + epochs_left * config.num_envs * config.steps_per_epoch
+    )
+    if config.grad_steps_per_env_step == 0 or collected >= needed:
+        return ""
+    return (
+        f"warning: gradient steps start once the replay buffer holds {needed:,} transitions "
+        f"(--learning-starts, --batch-size), but it will hold only {collected:,} by the end: "
+        "this run will not learn; raise --total-steps or lower --learning-starts"
+    )
 
 
 def _format_duration(seconds: float) -> str:
@@ -340,11 +475,9 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
     enable_compile_cache()
     check_run_dir(run_dir, config, resume)
     checkpoints = (run_dir / "checkpoints").absolute()
-    if resume and (
-        not checkpoints.is_dir() or checkpoint.CheckpointManager(checkpoints).latest_epoch() is None
-    ):
+    if resume:
         # Before any build: the train step's compile would take minutes for nothing.
-        raise UsageError(f"--resume: no checkpoint in {checkpoints}; start without --resume")
+        check_resumable(run_dir, config)
     from mjx_toolgym.sac import parallel
 
     parallel.maybe_initialize_distributed()
@@ -375,6 +508,7 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
             raise UsageError(f"--resume: {err}; start a new --run-dir") from err
         state = jax.device_put(state, shardings)
         print(note, flush=True)
+        record_resume(run_dir, config, start_epoch, f"{device.platform} ({device.device_kind})")
     else:
         run_dir.mkdir(parents=True, exist_ok=True)
         record = {
@@ -386,6 +520,9 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
         }
         atomic_write(run_dir / CONFIG_FILE_NAME, json.dumps(record, indent=2))
     logger = MetricsLogger(run_dir, resume=resume, start_epoch=start_epoch)
+    warning = no_learning_warning(config, int(state.replay.size), config.num_epochs - start_epoch)
+    if warning:
+        print(warning, file=sys.stderr, flush=True)
 
     total_epochs = config.num_epochs
     steps_per_epoch = config.num_envs * config.steps_per_epoch
@@ -438,8 +575,11 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
             )
         else:  # no episode ended in this epoch: nothing to average
             episode_part = "return       -- | success    --"
+        # The epoch's own rate (held-out evaluations and checkpoints between epochs are in
+        # the ETA's average, not here); the first epoch's time is mostly the compile.
+        epoch_rate = f"{steps_per_epoch / (now - tick):>8,.0f}" if timed_steps else "      --"
         line = (
-            f"[{epoch + 1:>4}/{total_epochs}] steps {env_steps:>10,} | {rate:>8,.0f} steps/s"
+            f"[{epoch + 1:>4}/{total_epochs}] steps {env_steps:>10,} | {epoch_rate} steps/s"
             f" | {episode_part}"
         )
         if "eval_success" in metrics:
@@ -453,11 +593,6 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
             print(f"time limit of {config.time_limit_s:.0f} s reached; stopping", flush=True)
             break
     logger.close()
-    if not eval_metrics:  # resumed a run that had no epoch left: judge the restored policy
-        eval_metrics = {
-            k: float(v)
-            for k, v in evaluate_fn(state.actor_params, state.normalizer, held_out).items()
-        }
     from mjx_toolgym.export import export_policy
 
     policy_path = export_policy(
@@ -478,7 +613,8 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
         f"{config.eval_episodes} episodes (pos error "
         f"{eval_metrics.get('eval_pos_error', 0) * 1000:.1f} mm, yaw error "
         f"{eval_metrics.get('eval_yaw_error', 0) * 57.2958:.1f} deg) after "
-        f"{int(state.env_steps):,} env steps in {_format_duration(summary['wall_s'])}; "
+        f"{int(state.env_steps):,} env steps ({int(state.grad_steps):,} gradient steps) in "
+        f"{_format_duration(summary['wall_s'])}; "
         f"run saved in {run_dir}, policy in {policy_path}",
         flush=True,
     )

@@ -1,6 +1,7 @@
 """The trainer and the `python -m mjx_toolgym.train` CLI: compile once, pure train(), errors,
 kill and resume."""
 
+import dataclasses
 import importlib.util
 import json
 import os
@@ -17,6 +18,7 @@ import pytest
 
 from mjx_toolgym.export import load_policy
 from mjx_toolgym.sac import trainer
+from mjx_toolgym.tasks import CONTACT_BEFORE_OPTION
 from mjx_toolgym.train import main
 
 TINY = dict(
@@ -246,18 +248,18 @@ def test_eval_keys_are_fixed_and_held_out():
 @pytest.mark.parametrize(
     "flags, message",
     [
-        (["--num-envs", "0"], "num_envs=0"),
-        (["--batch-size", "1024", "--buffer-capacity", "512"], "batch_size=1024"),
-        (["--tool", "hammer"], "tool='hammer'"),
+        (["--num-envs", "0"], "--num-envs=0"),
+        (["--batch-size", "1024", "--buffer-capacity", "512"], "--batch-size=1024"),
+        (["--tool", "hammer"], "--tool='hammer'"),
         (["--config", "no_such_config"], "no_such_config"),
-        (["--discount", "1.5"], "discount=1.5"),
+        (["--discount", "1.5"], "--discount=1.5"),
         (["--resume"], "holds no run"),
         (["--grasp-pos-range", "1"], "unrecognized"),
-        (["--impl", "cpp"], "impl='cpp'"),
-        (["--actor-lr", "inf"], "actor_lr=inf: must be a finite number"),
-        (["--target-entropy-per-dim", "nan"], "target_entropy_per_dim=nan: must be a finite"),
-        (["--time-limit-s", "nan"], "time_limit_s=nan"),
-        (["--total-steps", str(2**32)], "total_steps=4294967296: must be at most"),
+        (["--impl", "cpp"], "--impl='cpp'"),
+        (["--actor-lr", "inf"], "--actor-lr=inf: must be a finite number"),
+        (["--target-entropy-per-dim", "nan"], "--target-entropy-per-dim=nan: must be a finite"),
+        (["--time-limit-s", "nan"], "--time-limit-s=nan"),
+        (["--total-steps", str(2**32)], "--total-steps=4294967296: must be at most"),
     ],
 )
 def test_bad_values_exit_2(tmp_path, capsys, flags, message):
@@ -368,8 +370,9 @@ def test_kill_and_resume_finishes(tmp_path):
         text=True,
     )
     assert other.returncode == 2 and "tool='screwdriver'" in other.stderr
+    # A bare --resume continues the run with its own settings (none of TINY_FLAGS given).
     resumed = subprocess.run(
-        _train_cmd(run_dir, "--total-steps", "400", "--resume"),
+        [sys.executable, "-m", "mjx_toolgym.train", "--run-dir", str(run_dir), "--resume"],
         env=_env(),
         capture_output=True,
         text=True,
@@ -378,7 +381,22 @@ def test_kill_and_resume_finishes(tmp_path):
     assert resumed.returncode == 0, resumed.stdout + resumed.stderr
     assert "resumed from epoch" in resumed.stdout
     assert "the replay buffer was not checkpointed and starts empty" in resumed.stdout
-    assert "held-out success" in resumed.stdout
+    assert "held-out success" in resumed.stdout and "after 400 env steps (" in resumed.stdout
+    record = json.loads((run_dir / "config.json").read_text())
+    assert record["config"] == saved["config"] and record["started"] == saved["started"]
+    [resume] = record["resumes"]
+    assert 1 <= resume["from_epoch"] < 20 and resume["versions"]["jax"]
+    # The run is done: resuming it again trains nothing, so it is refused and nothing changes.
+    finished = {f: (run_dir / f).read_bytes() for f in ("final_eval.json", "policy.npz")}
+    again = subprocess.run(
+        [sys.executable, "-m", "mjx_toolgym.train", "--run-dir", str(run_dir), "--resume"],
+        env=_env(),
+        capture_output=True,
+        text=True,
+    )
+    assert again.returncode == 2 and "--total-steps=400 is already done" in again.stderr
+    assert "pass a larger --total-steps" in again.stderr and again.stderr.count("\n") == 1
+    assert {f: (run_dir / f).read_bytes() for f in finished} == finished
     epochs = [
         json.loads(line)["epoch"] for line in (run_dir / "metrics.jsonl").read_text().splitlines()
     ]
@@ -386,6 +404,48 @@ def test_kill_and_resume_finishes(tmp_path):
     assert saved["config"]["tool"] == "normal_wrench"
     policy = load_policy(run_dir / "policy.npz", tool="normal_wrench", observation_size=15)
     assert policy(np.zeros(15)).shape == (4,)
+
+
+def test_a_run_stopped_before_its_first_checkpoint_is_named_with_the_fix(tmp_path, capsys):
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps({"config": {"tool": "normal_wrench"}}))
+    for flags in ([], ["--resume"]):
+        assert main(["--run-dir", str(run), *flags]) == 2
+        err = capsys.readouterr().err.strip()
+        assert "stopped before its first" in err and "nothing to resume" in err, err
+        assert "move or delete" in err and len(err.splitlines()) == 1
+    assert sorted(p.name for p in run.iterdir()) == ["config.json"]  # nothing created
+
+
+def test_resume_takes_the_saved_settings_and_flags_over_them(tmp_path):
+    from mjx_toolgym.train import parse_args
+
+    run = tmp_path / "run"
+    run.mkdir()
+    saved = trainer.make_train_config(num_envs=4, total_steps=80, hidden=(16, 16), seed=3)
+    record = {"config": {**dataclasses.asdict(saved), "hidden": [16, 16]}}
+    del record["config"]["contact"]  # written before the option: the contact it had then
+    (run / "config.json").write_text(json.dumps(record))
+    config, *_ = parse_args(["--run-dir", str(run), "--resume"])
+    assert config == dataclasses.replace(saved, contact=CONTACT_BEFORE_OPTION)
+    config, *_ = parse_args(["--run-dir", str(run), "--resume", "--total-steps", "160"])
+    assert config == dataclasses.replace(saved, contact=CONTACT_BEFORE_OPTION, total_steps=160)
+    fresh, *_ = parse_args(["--run-dir", str(run)])  # not a resume: the defaults
+    assert fresh.num_envs == trainer.TrainConfig().num_envs
+
+
+def test_a_run_that_will_not_learn_is_warned_about():
+    from mjx_toolgym.train import no_learning_warning
+
+    short = trainer.make_train_config(num_envs=4, total_steps=2000, steps_per_epoch=50)
+    warning = no_learning_warning(short, 0, short.num_epochs)
+    assert "4,000 transitions" in warning and "only 2,000" in warning
+    assert no_learning_warning(dataclasses.replace(short, total_steps=4000), 0, 20) == ""
+    # A resume whose buffer starts empty must collect the learning start again.
+    assert "only 1,000" in no_learning_warning(dataclasses.replace(short, total_steps=8000), 0, 5)
+    assert no_learning_warning(dataclasses.replace(short, total_steps=8000), 3000, 5) == ""
+    assert no_learning_warning(dataclasses.replace(short, grad_steps_per_env_step=0), 0, 10) == ""
 
 
 def test_a_corrupt_saved_config_exits_2_and_is_left_alone(tmp_path, capsys):
