@@ -1,5 +1,6 @@
 """Plumbing the command lines share: the user-error type, a one-line argparse, checks of
-output paths, atomic writes, package versions and JAX's persistent compilation cache.
+output paths, atomic writes, keeping an earlier run's files, package versions and JAX's
+persistent compilation cache.
 
 Imports neither jax nor numpy at module level, so `mjx_toolgym.export` (numpy only) can use it.
 """
@@ -9,6 +10,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import time
 from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
@@ -94,6 +96,38 @@ def atomic_write(path: str | Path, data: str | bytes) -> None:
     else:
         tmp.write_bytes(data)
     os.replace(tmp, path)
+
+
+def keep_earlier_files(paths: Iterable[str | Path]) -> list[Path]:
+    """Renames those of `paths` that exist by their time, so a new run does not replace them.
+
+    The files are taken as one earlier run's set, so they share one stamp, the newest of their
+    modification times in UTC: `results.md` becomes `results.20250101T120000.md`, with `_2`,
+    `_3`, ... after the stamp where one of the set's new names is taken (bench's scheme).
+
+    Args:
+      paths: the files a run is about to write.
+
+    Returns:
+      The new names of the files moved, in the order of `paths` (none if none existed).
+    """
+    found = [Path(p) for p in paths if Path(p).is_file()]
+    if not found:
+        return []
+    newest = max(p.stat().st_mtime for p in found)
+    stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime(newest))
+
+    def targets(tag: str) -> list[Path]:
+        return [p.with_name(f"{p.stem}.{tag}{p.suffix}") for p in found]
+
+    moved, count = targets(stamp), 1
+    # One suffix for the whole set, so its files keep one name apart from their extension.
+    while any(t.exists() for t in moved):
+        count += 1
+        moved = targets(f"{stamp}_{count}")
+    for path, target in zip(found, moved, strict=True):
+        os.replace(path, target)
+    return moved
 
 
 def package_versions(names: Iterable[str], python: bool = True) -> dict[str, str]:

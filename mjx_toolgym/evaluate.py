@@ -23,7 +23,9 @@ instances is one training seed for a policy, a block of 100 instances for a base
 is deterministic): the success spread is the standard deviation over runs.
 
 Writes `results.md`, `results.csv`, `results.json` and `success_bars.png` to `--out` (and
-nothing else; other files there are left alone) and prints the Markdown table. Bad input gets
+nothing else) and prints the Markdown table. An earlier evaluation's four files there are
+kept, renamed by their time (`results.20250101T120000.md`, ...) just before the new ones are
+written; other files there are left alone. Bad input gets
 one line on stderr naming the option, the value and the fix, and exit code 2.
 """
 
@@ -54,6 +56,7 @@ from mjx_toolgym._cli import (
     atomic_write,
     check_out_dir,
     enable_compile_cache,
+    keep_earlier_files,
     one_line_parser,
     package_versions,
 )
@@ -413,11 +416,17 @@ def build_parser() -> argparse.ArgumentParser:
         help="the tool-screw contact, soft or stiff (default: each policy's own, the one it "
         "was trained on, stiff for files that record none; soft for baselines)",
     )
-    parser.add_argument("--out", default="runs/eval", help="folder for the result files")
+    parser.add_argument(
+        "--out",
+        default="runs/eval",
+        help="folder for the result files (default runs/eval; an earlier evaluation's files "
+        "there are kept, renamed by their time)",
+    )
     parser.add_argument(
         "--physics",
         default="mujoco",
-        help="mujoco (classic, the reference), mjx, or both (adds the sim-to-sim gap)",
+        help="mujoco (classic, the reference), mjx, or both (adds the sim-to-sim gap); "
+        "default mujoco",
     )
     return parser
 
@@ -768,6 +777,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             task_overrides=job.task_overrides,
         )
         rows.extend(results.values())
+    # Only now, so a run that fails or is stopped midway leaves the earlier files in place.
+    kept = keep_earlier_files(out / name for name in RESULT_FILES)
+    if kept:
+        names = ", ".join(k.name for k in kept)
+        print(f"the earlier evaluation's files in {out} are kept as {names}")
     table = write_results(out, rows, argv)
     print(f"\n{table}\n\nwrote {', '.join(str(out / f) for f in RESULT_FILES)}")
     return 0

@@ -12,6 +12,7 @@ import dataclasses
 import json
 import os
 import sys
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -177,12 +178,29 @@ def load_policy(
       observation_size: if given, the observation size it must take.
 
     Raises:
-      PolicyFileError: a missing file, another format or version, another tool or
-        observation size; the message says which and what was expected.
+      PolicyFileError: a missing file, a folder (e.g. a training run's), a file that is not
+        an `.npz` archive, another format or version, another tool or observation size; the
+        message says which and what was expected.
     """
     path = Path(path)
+    if path.is_dir():
+        # Most often a training run's folder, given where its exported file was meant.
+        inside = path / "policy.npz"
+        fix = (
+            f"pass {inside}"
+            if inside.is_file()
+            else f"it holds no policy.npz: export one with python -m mjx_toolgym.export {path}"
+        )
+        raise PolicyFileError(f"{path} is a folder, not a policy file; {fix}")
     if not path.is_file():
         raise PolicyFileError(f"policy file {path} does not exist; give the path of a policy.npz")
+    if not zipfile.is_zipfile(path):
+        # np.load would read it as a pickle (and refuse) or as a bare .npy array, neither of
+        # whose messages says what the file is not.
+        raise PolicyFileError(
+            f"{path} is not an mjx_toolgym policy file (not an .npz archive); give a "
+            "policy.npz written by python -m mjx_toolgym.export RUN_DIR"
+        )
     try:
         with np.load(path, allow_pickle=False) as data:
             arrays = {k: data[k] for k in data.files}
@@ -223,10 +241,10 @@ def export_run(run_dir: str | Path, out: str | Path | None = None, log: Any = pr
       The path written.
 
     Raises:
-      PolicyFileError: no run, an unreadable `config.json`, no loadable checkpoint, or an
-        `out` that holds an actor trained for more env steps than the checkpoint (the
-        newest checkpoint was damaged): that file is kept, and the message says how to
-        write the older actor elsewhere.
+      PolicyFileError: a file as `run_dir`, no run, an unreadable `config.json`, no loadable
+        checkpoint, or an `out` that holds an actor trained for more env steps than the
+        checkpoint (the newest checkpoint was damaged): that file is kept, and the message
+        says how to write the older actor elsewhere.
     """
     import jax
 
@@ -237,6 +255,17 @@ def export_run(run_dir: str | Path, out: str | Path | None = None, log: Any = pr
     run_dir = Path(run_dir)
     out = run_dir / "policy.npz" if out is None else Path(out)
     record_file = run_dir / CONFIG_FILE_NAME
+    if run_dir.is_file():
+        # Most often the run's policy.npz itself, given where its folder is meant.
+        parent = run_dir.parent
+        fix = (
+            f"pass its folder: python -m mjx_toolgym.export {parent}"
+            if (parent / CONFIG_FILE_NAME).is_file()
+            else f"give the training run's folder (the one holding {CONFIG_FILE_NAME})"
+        )
+        raise PolicyFileError(
+            f"{run_dir} is a file, not a run folder; export takes a training run's folder: {fix}"
+        )
     if not record_file.is_file():
         raise PolicyFileError(f"{run_dir} holds no training run ({CONFIG_FILE_NAME} missing)")
     try:
@@ -255,8 +284,9 @@ def export_run(run_dir: str | Path, out: str | Path | None = None, log: Any = pr
         state, epoch, _ = manager.restore_latest(template, False)
     except NoCheckpointError as err:
         raise PolicyFileError(
-            f"{err}: the run has not finished an epoch yet; export it once it has "
-            f"(python -m mjx_toolgym.train --run-dir {run_dir} --resume continues it)"
+            f"{err}: the run has not finished an epoch yet; export it once it has (a run "
+            "stopped before its first checkpoint has nothing to export or resume: train it "
+            "again)"
         ) from err
     except ValueError as err:
         raise PolicyFileError(f"{err}: nothing to export from {run_dir}") from err

@@ -114,11 +114,34 @@ def test_baseline_cli_writes_all_outputs_and_keeps_other_files(tmp_path, capsys)
     assert line["tool"] == "normal_wrench" and float(line["success"]) == row["success"]
     assert (out / "success_bars.png").read_bytes()[:4] == b"\x89PNG"
     assert "| normal_wrench | PC | MuJoCo |" in (out / "results.md").read_text()
-    # A second run overwrites its own results, nothing else.
-    argv = ["--baseline", "pc", "--tool", "normal_wrench", "--episodes", "2", "--out", str(out)]
-    assert main(argv) == 0
-    assert json.loads((out / "results.json").read_text())["results"][0]["instances"] == 2
+
+    def instances(path):
+        return json.loads(path.read_text())["results"][0]["instances"]
+
+    # Later runs keep the earlier ones' files, renamed by their time (the same second too).
+    for episodes in (2, 3):
+        argv = ["--baseline", "pc", "--tool", "normal_wrench", "--episodes", str(episodes)]
+        assert main([*argv, "--out", str(out)]) == 0
+        assert instances(out / "results.json") == episodes
+        (line,) = [t for t in capsys.readouterr().out.splitlines() if "kept as" in t]
+        assert line.startswith(f"the earlier evaluation's files in {out} are kept as results.")
+    kept = sorted(out.glob("results.*.json"))
+    assert sorted(instances(path) for path in kept) == [2, 6]
+    for path in kept:
+        stamp = path.name.removeprefix("results.").removesuffix(".json")
+        names = {f"{Path(f).stem}.{stamp}{Path(f).suffix}" for f in RESULT_FILES}
+        assert names <= {p.name for p in out.iterdir()}, names  # each run's four together
+    assert len(list(out.iterdir())) == 3 * len(RESULT_FILES) + 1
     assert (out / "notes.txt").read_text() == "mine"
+
+
+def test_help_shows_every_default(capsys):
+    with pytest.raises(SystemExit) as done:
+        main(["--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert done.value.code == 0
+    assert "(default runs/eval; an earlier evaluation's files there are kept" in text
+    assert "default mujoco" in text
 
 
 def test_physics_both_runs_the_same_instances_in_mjx(tmp_path, capsys, policies):
@@ -262,6 +285,29 @@ def test_policy_for_another_tool_is_refused(tmp_path, capsys, policies):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert "'normal_wrench'" in err and "--tool='screwdriver'" in err and err.count("\n") == 1
+
+
+def test_a_run_folder_as_policy_names_its_policy_file(tmp_path, capsys, policies):
+    run = tmp_path / "t1"
+    run.mkdir()
+    out = tmp_path / "out"
+    assert main(["--policy", str(run), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"{run} is a folder, not a policy file" in err and err.count("\n") == 1
+    assert f"python -m mjx_toolgym.export {run}" in err and "does not exist" not in err
+    (run / "policy.npz").write_bytes(policies["anchor"].read_bytes())
+    assert main(["--policy", str(run), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"pass {run / 'policy.npz'}" in err and err.count("\n") == 1 and not out.exists()
+
+
+def test_a_file_that_is_not_a_policy_says_so_in_one_line(tmp_path, capsys):
+    results = tmp_path / "results.csv"
+    results.write_text("tool,method\nnormal_wrench,PC\n")
+    assert main(["--policy", str(results), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert f"--policy={str(results)!r}: {results} is not an mjx_toolgym policy file" in err
+    assert "not an .npz archive" in err and "pickle" not in err and err.count("\n") == 1
 
 
 def test_module_entry_point_refuses_bad_input():

@@ -121,6 +121,46 @@ def test_wrong_files_are_refused_with_the_reason(tmp_path):
         load_policy(path)(np.zeros(3))
 
 
+def test_a_folder_or_a_file_of_another_kind_is_named_as_such(tmp_path):
+    config, _, actor_params, norm = _trained_like("normal_wrench", seed=2)
+    run = tmp_path / "run"
+    run.mkdir()
+    with pytest.raises(PolicyFileError, match="it holds no policy.npz: export one with") as err:
+        load_policy(run)
+    assert f"{run} is a folder, not a policy file" in str(err.value)
+    assert f"python -m mjx_toolgym.export {run}" in str(err.value)
+    export_policy(run / "policy.npz", actor_params, norm, config)
+    with pytest.raises(PolicyFileError, match=f"a folder, not a policy file; pass {run}/policy"):
+        load_policy(run)
+    # Neither numpy's pickle refusal nor a bare array's traceback: what the file is not.
+    csv, npy = tmp_path / "results.csv", tmp_path / "array.npy"
+    csv.write_text("tool,method\nnormal_wrench,SAC\n")
+    np.save(npy, np.zeros(3))
+    for path in (csv, npy):
+        with pytest.raises(PolicyFileError, match="not an .npz archive") as err:
+            load_policy(path)
+        assert "pickle" not in str(err.value) and "\n" not in str(err.value)
+
+
+def test_export_of_a_file_says_it_takes_the_run_folder(tmp_path, capsys):
+    from mjx_toolgym.train import config_record
+
+    config, _, actor_params, norm = _trained_like("normal_wrench", seed=2)
+    run = tmp_path / "run"
+    policy = export_policy(run / "policy.npz", actor_params, norm, config)
+    before = policy.read_bytes()
+    (run / "config.json").write_text(json.dumps({"config": config_record(config)}))
+    assert export_main([str(policy)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert f"{policy} is a file, not a run folder" in err and len(err.splitlines()) == 1
+    assert f"pass its folder: python -m mjx_toolgym.export {run}" in err
+    assert policy.read_bytes() == before
+    stray = tmp_path / "stray.npz"
+    stray.write_bytes(before)
+    assert export_main([str(stray)]) == 2
+    assert "give the training run's folder (the one holding config.json)" in capsys.readouterr().err
+
+
 def test_export_cli_writes_the_checkpointed_actor(tmp_path, capsys):
     from mjx_toolgym.sac.checkpoint import CheckpointManager
     from mjx_toolgym.train import config_record

@@ -266,6 +266,16 @@ def test_a_policy_renders_on_the_task_evaluate_judges_it_on(tmp_path):
     assert method.env_overrides["noise_scale"] == 0.5 and method.env_overrides["contact"] == "stiff"
 
 
+def test_a_run_folder_as_policy_names_its_policy_file(tmp_path, capsys):
+    run = tmp_path / "t1"
+    run.mkdir()
+    assert render.main(["--policy", str(run), "--out", str(tmp_path / "x.gif")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "does not exist" not in err
+    assert f"--policy: {run} is a folder, not a policy file" in err
+    assert f"python -m mjx_toolgym.export {run}" in err and not (tmp_path / "x.gif").exists()
+
+
 @pytest.mark.skipif(
     importlib.util.find_spec("imageio_ffmpeg") is not None, reason="imageio-ffmpeg installed"
 )
