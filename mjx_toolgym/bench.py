@@ -69,13 +69,24 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
+# isort: split
+# Before brax and mujoco.mjx: it makes mujoco.mjx's first import, Warp's probe off stdout.
+from mjx_toolgym import _quiet_mjx
+
+# isort: split
 import jax
 import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
 from mjx_toolgym import obs as obs_lib
-from mjx_toolgym._cli import UsageError, check_out_dir, enable_compile_cache, package_versions
+from mjx_toolgym._cli import (
+    UsageError,
+    check_out_dir,
+    enable_compile_cache,
+    keep_earlier_files,
+    package_versions,
+)
 from mjx_toolgym.classic import make_classic_env
 from mjx_toolgym.env import MJX_IMPLS, check_warp_importable, make_env, random_rollout
 from mjx_toolgym.sac.trainer import (
@@ -90,6 +101,23 @@ from mjx_toolgym.sac.trainer import (
 from mjx_toolgym.tasks import TOOLS
 
 PROG = "python -m mjx_toolgym.bench"
+
+
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """--help with each flag's default, except where the default is "not given": a switch's
+    False and an empty list (off unless given), and None (the help says what it means)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        default = action.default
+        if default is None or default is False or default == []:
+            return action.help or ""
+        return super()._get_help_string(action)
+
+
+def _comma(values: Sequence[int]) -> str:
+    # A comma-list flag's default as a command-line string: --help shows it as one would
+    # type it, and argparse parses a string default with the flag's own `type`.
+    return ",".join(map(str, values))
 
 
 class _OneLineParser(argparse.ArgumentParser):
@@ -200,24 +228,39 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
       argv: the arguments without the program name; None reads `sys.argv[1:]`.
 
     Returns:
-      The options, with `num_envs` as a list of ints.
+      The options, with `num_envs`, `train_seed` as lists and `train_hidden` as a tuple of ints.
     """
-    parser = _OneLineParser(prog=PROG, description=__doc__.splitlines()[0])
-    parser.add_argument("--tool", default="normal_wrench", choices=TOOLS)
+    parser = _OneLineParser(
+        prog=PROG, description=__doc__.splitlines()[0], formatter_class=_HelpFormatter
+    )
+    parser.add_argument("--tool", default="normal_wrench", choices=TOOLS, help="the task")
     parser.add_argument(
         "--impl",
         default="jax",
         choices=MJX_IMPLS,
         help="the env part's MJX implementation (warp needs warp-lang; --train stays on jax)",
     )
-    parser.add_argument("--num-envs", type=_num_envs_list, default=[1, 16, 128])
+    parser.add_argument(
+        "--num-envs",
+        type=_num_envs_list,
+        default=_comma([1, 16, 128]),
+        metavar="N[,N...]",
+        help="comma list: the env counts to time the MJX env and bare physics at",
+    )
     parser.add_argument("--steps", type=_positive_int, default=50, help="control steps per scan")
     parser.add_argument("--repeats", type=_positive_int, default=5, help="timed calls (median)")
-    parser.add_argument("--classic-steps", type=_positive_int, default=2000)
+    parser.add_argument(
+        "--classic-steps", type=_positive_int, default=2000, help="classic env steps per process"
+    )
     parser.add_argument(
         "--classic-procs", type=_non_negative_int, default=0, help="0 skips the multi-process run"
     )
-    parser.add_argument("--out", type=Path, default=Path("bench_results"))
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("bench_results"),
+        help="folder for bench_<tool>_<impl>.json and .md",
+    )
     # Defaults are the project's training defaults (`TrainConfig`), so a bare --train times
     # what `mjx_toolgym.train` would run.
     d = TrainConfig()
@@ -242,15 +285,22 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     train.add_argument(
         "--train-epochs", type=_positive_int, default=3, help="timed epochs after the first"
     )
-    train.add_argument("--train-hidden", type=_hidden, default=d.hidden, help="e.g. 256,256")
+    train.add_argument(
+        "--train-hidden",
+        type=_hidden,
+        default=_comma(d.hidden),
+        metavar="N[,N...]",
+        help="comma list: hidden layer sizes of both trainers' networks",
+    )
     train.add_argument(
         "--train-lr", type=_positive_float, default=d.actor_lr, help="actor and critic lr"
     )
-    train.add_argument("--train-discount", type=_discount, default=d.discount)
+    train.add_argument("--train-discount", type=_discount, default=d.discount, help="discount")
     train.add_argument(
         "--train-seed",
         type=_seeds,
-        default=[d.seed],
+        default=str(d.seed),
+        metavar="SEED[,SEED...]",
         help="both trainers' seed (the initial policy, and so the physics' load: BENCHMARKS); "
         "a comma list times both afresh at each seed and reports the comparison over them",
     )
@@ -258,7 +308,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         "--train-learning-starts",
         type=_non_negative_int,
         default=None,
-        help="transitions before gradient steps (brax: min_replay_size); default the batch",
+        help="transitions before gradient steps (brax: min_replay_size) (default: --train-batch)",
     )
     train.add_argument(
         "--train-warmup",
@@ -274,13 +324,15 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         "--train-success-threshold",
         type=_fraction,
         default=None,
-        help="time-to-threshold: held-out success to reach (needs --train-seconds)",
+        help="time-to-threshold: held-out success to reach, with --train-seconds (default: "
+        "none: no time-to-threshold run)",
     )
     train.add_argument(
         "--train-seconds",
         type=_positive_float,
         default=None,
-        help="time-to-threshold: wall-time budget per trainer",
+        help="time-to-threshold: wall-time budget per trainer, with "
+        "--train-success-threshold (default: none)",
     )
     train.add_argument(
         "--train-update-order",
@@ -294,8 +346,9 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         action="append",
         default=[],
         metavar="FIELD=VALUE[,FIELD=VALUE]",
-        help="also time the project's SAC with these TrainConfig fields changed (repeatable; "
-        f"fields: {', '.join(VARIANT_FIELDS)})",
+        help="comma list: also time the project's SAC with these TrainConfig fields changed "
+        f"(repeatable; fields: {', '.join(VARIANT_FIELDS)}) (default: none: the default build "
+        "only)",
     )
     train.add_argument(
         "--train-skip-throughput",
@@ -328,7 +381,14 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 def _check_impl(impl: str) -> None:
     # Checked before anything is built, so a missing warp is one clear line, not a traceback.
-    if impl == "warp" and (problem := check_warp_importable()):
+    if impl != "warp":
+        return
+    problem = check_warp_importable()
+    if not problem and _quiet_mjx.WARP_PROBE_MESSAGE:
+        # warp imports but MJX could not load MuJoCo Warp with it; the probe said why, on a
+        # stdout that `_quiet_mjx` kept it off.
+        problem = f"MJX could not load MuJoCo Warp ({_quiet_mjx.WARP_PROBE_MESSAGE})"
+    if problem:
         _fail(f"--impl warp: {problem}, or --impl jax")
 
 
@@ -990,6 +1050,15 @@ def _seed_words(settings: dict[str, Any]) -> str:
     return f"seeds {', '.join(map(str, seeds))} (the rows below at {seeds[0]})"
 
 
+FIRST_EVAL_NOTE = (
+    "first eval_s: brax only, seconds from the start of its run to its initial evaluation, "
+    "before any training (env and networks built, evaluation compiled and run; JSON "
+    "`first_eval_s`). The project's throughput epochs run no evaluation, hence its dash; "
+    "its evaluations are in the time-to-threshold run (`--train-success-threshold`)."
+)
+"""The note under the training table, on its "first eval_s" column."""
+
+
 def train_table(train: dict[str, Any]) -> list[str]:
     """The `--train` section as Markdown lines: throughput, then time-to-threshold if run."""
     cfg = train["settings"]
@@ -1000,7 +1069,8 @@ def train_table(train: dict[str, Any]) -> list[str]:
         f"env steps ({cfg['timed_epochs']} timed), {_seed_words(cfg)}, "
         f"project warm-up {cfg.get('warmup', 'uniform')}",
     ]
-    if any(key.startswith("project") for key in train):
+    throughput = any(key.startswith("project") for key in train)
+    if throughput:
         lines += [
             "",
             "| trainer | epoch compile_s | steady epoch_s | env steps/s | gradient steps/s | "
@@ -1011,11 +1081,14 @@ def train_table(train: dict[str, Any]) -> list[str]:
         if name not in train:
             continue
         row = train[name]
+        # Only brax's rows have `first_eval_s`; the project's get a dash, FIRST_EVAL_NOTE says why.
+        first_eval = "—" if "first_eval_s" not in row else _fmt_s(row["first_eval_s"])
         lines.append(
             f"| {label} | {_fmt_s(row['epoch_compile_s'])} | {row['epoch_s']:.3f} | "
-            f"{_fmt(row['env_steps_per_s'])} | {_fmt(row['grad_steps_per_s'])} | "
-            f"{_fmt_s(row.get('first_eval_s'))} |"
+            f"{_fmt(row['env_steps_per_s'])} | {_fmt(row['grad_steps_per_s'])} | {first_eval} |"
         )
+    if throughput:
+        lines += ["", FIRST_EVAL_NOTE]
     lines += _over_seeds_table(train)
     ttt = train.get("time_to_threshold")
     if ttt:
@@ -1078,20 +1151,7 @@ def keep_earlier_results(out: Path, tool: str, impl: str) -> list[Path]:
     Returns:
       The new names of the files moved (none if there were none).
     """
-    moved = []
-    for suffix in (".json", ".md"):
-        path = out / f"bench_{tool}_{impl}{suffix}"
-        if not path.is_file():
-            continue
-        stamp = time.strftime("%Y%m%dT%H%M%S", time.gmtime(path.stat().st_mtime))
-        target = path.with_name(f"{path.stem}.{stamp}{suffix}")
-        count = 1
-        while target.exists():
-            count += 1
-            target = path.with_name(f"{path.stem}.{stamp}_{count}{suffix}")
-        os.replace(path, target)
-        moved.append(target)
-    return moved
+    return keep_earlier_files(out / f"bench_{tool}_{impl}{suffix}" for suffix in (".json", ".md"))
 
 
 def write_results(result: dict[str, Any], out: Path) -> tuple[Path, Path]:

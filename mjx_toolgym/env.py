@@ -12,6 +12,11 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
+# isort: split
+# Before brax and mujoco.mjx: it makes mujoco.mjx's first import, Warp's probe off stdout.
+from mjx_toolgym import _quiet_mjx  # noqa: F401
+
+# isort: split
 import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State, Wrapper

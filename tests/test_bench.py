@@ -1,6 +1,7 @@
 """The benchmark script: one tiny in-process run, and its handling of bad input."""
 
 import json
+import re
 
 import jax
 import pytest
@@ -41,6 +42,63 @@ def test_impl_warp_without_warp_exits_2_with_the_install_line(capsys, tmp_path):
     err = capsys.readouterr().err
     assert "--impl warp" in err and "warp-lang==1.18.0" in err and err.count("\n") == 1
     assert not (tmp_path / "out").exists()
+
+
+def test_impl_warp_when_mjx_could_not_load_mujoco_warp_exits_2_with_its_probe(
+    monkeypatch, capsys, tmp_path
+):
+    """warp imports but MJX's probe failed: its line (kept off stdout at import) is the error."""
+    monkeypatch.setattr(bench, "check_warp_importable", lambda: "")
+    monkeypatch.setattr(
+        bench._quiet_mjx, "WARP_PROBE_MESSAGE", "Failed to import mujoco_warp: version clash"
+    )
+    with pytest.raises(SystemExit) as exit_info:
+        bench.main(["--impl", "warp", "--out", str(tmp_path / "out")])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "--impl warp: MJX could not load MuJoCo Warp" in err and "version clash" in err
+    assert err.count("\n") == 1 and not (tmp_path / "out").exists()
+
+
+def test_help_shows_every_default_and_the_comma_lists(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        bench.parse_args(["--help"])
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    text = " ".join(out.split())  # argparse wraps at the terminal width
+    for flag, default in [
+        ("--num-envs N[,N...] comma list:", "1,16,128"),
+        ("--out OUT", "bench_results"),
+        ("--classic-steps CLASSIC_STEPS", "2000"),
+        ("--train-hidden N[,N...] comma list:", "256,256"),
+        ("--train-learning-starts TRAIN_LEARNING_STARTS", "--train-batch"),
+    ]:
+        assert flag in text and f"(default: {default})" in text.split(flag, 1)[1], flag
+    assert "--train-variant FIELD=VALUE[,FIELD=VALUE] comma list:" in text
+    # Every option says its default, but --help and the switches (off unless given). Each
+    # option's entry starts on a line of its own, indented two spaces.
+    blocks = re.split(r"\n  (?=-)", out.split("options:", 1)[1])[1:]
+    entries = {block.split()[0]: block for block in blocks}
+    assert len(entries) == 27, sorted(entries)  # --help and every flag
+    for name, entry in entries.items():
+        if name not in ("-h,", "--train", "--train-skip-throughput"):
+            assert "(default: " in " ".join(entry.split()), name
+    # The comma-list defaults are strings for --help, parsed by their flag's type.
+    args = bench.parse_args([])
+    assert (args.num_envs, args.train_hidden, args.train_seed) == ([1, 16, 128], (256, 256), [0])
+
+
+def test_the_table_says_why_the_project_has_no_first_eval():
+    settings = bench.train_settings(bench.parse_args(["--train"]))
+    row = {"epoch_compile_s": 1.0, "epoch_s": 2.0, "env_steps_per_s": 3.0, "grad_steps_per_s": 4}
+    lines = bench.train_table(
+        {"settings": settings, "project": row, "brax": {**row, "first_eval_s": 51.4}}
+    )
+    assert "| project SAC | 1.0 | 2.000 | 3 | 4 | — |" in lines
+    assert "| brax SAC | 1.0 | 2.000 | 3 | 4 | 51.4 |" in lines
+    assert bench.FIRST_EVAL_NOTE in lines and "brax only" in bench.FIRST_EVAL_NOTE
+    # A time-to-threshold-only section has no throughput table to annotate.
+    assert bench.FIRST_EVAL_NOTE not in bench.train_table({"settings": settings})
 
 
 TRAIN_ARGV = [
