@@ -309,6 +309,9 @@ def _check_impl(impl: str, warp_num_envs: int | None) -> None:
             )
         if warp_num_envs <= 0:
             raise ValueError(f"warp_num_envs={warp_num_envs!r}: must be a positive integer")
+        problem = check_warp_importable()
+        if problem:  # else MJX fails deep inside put_model, naming none of this
+            raise ValueError(f"impl='warp': {problem}")
     elif warp_num_envs is not None:
         raise ValueError(
             f"warp_num_envs={warp_num_envs!r}: only impl 'warp' takes it; leave it out "

@@ -1,5 +1,7 @@
 """The MJX env: shapes, noise, auto-reset, the non-finite guard, bad arguments."""
 
+import importlib.util
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -175,6 +177,9 @@ def test_bad_arguments_name_the_value():
         mjx_toolgym.make_env("screwdriver", impl="warp", warp_num_envs=0)
     with pytest.raises(ValueError, match=r"warp_num_envs=8: only impl 'warp' takes it"):
         mjx_toolgym.make_env("screwdriver", warp_num_envs=8)
+    if importlib.util.find_spec("warp") is None:  # the line a user without warp-lang gets
+        with pytest.raises(ValueError, match=r"impl='warp': warp is not importable .*warp-lang"):
+            mjx_toolgym.make_env("screwdriver", impl="warp", warp_num_envs=8)
 
 
 @pytest.mark.slow
