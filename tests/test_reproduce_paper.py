@@ -44,6 +44,16 @@ def test_bad_options_exit_2_before_anything_runs(reproduce, tmp_path, capsys):
     assert not runs.exists()
 
 
+def test_quick_defaults_away_from_the_committed_results(reproduce, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert reproduce.main(["--quick", "--eval-only"]) == 2
+    err = capsys.readouterr().err
+    assert "--runs-dir='runs/paper_quick' holds no finished unit" in err
+    assert not (tmp_path / "results").exists()
+    assert reproduce.main(["--eval-only"]) == 2  # the full grid's defaults are unchanged
+    assert "--runs-dir='runs/paper' holds no finished unit" in capsys.readouterr().err
+
+
 def test_a_unit_is_not_resumed_or_skipped_under_other_seeds(reproduce, tmp_path, capsys):
     unit = tmp_path / "runs" / "normal_wrench_anchor"
     unit.mkdir(parents=True)
@@ -113,15 +123,23 @@ def test_trains_seeds_together_skips_finished_units_and_evaluates(reproduce, tmp
     capsys.readouterr()
 
     assert reproduce.main([*common, "--skip-eval", "--total-steps", "1600"]) == 0
-    assert capsys.readouterr().out.count("done already, skipping") == 2
+    assert (
+        capsys.readouterr().out.count(
+            "done already (1,600 env steps per seed, --total-steps 1,600), skipping"
+        )
+        == 2
+    )
     # One arm of the ablation alone (a device call's lane).
     assert (
         reproduce.main([*common, "--skip-eval", "--anchor", "without", "--total-steps", "1600"])
         == 0
     )
-    assert capsys.readouterr().out.count("done already, skipping") == 1
+    assert capsys.readouterr().out.count("done already (1,600 env steps per seed") == 1
     units = json.loads((out / "training.json").read_text())
     assert [u["unit"] for u in units] == ["normal_wrench_noanchor"]
+    # The earlier calls' summaries (both units) are kept under their time, not replaced.
+    kept = [json.loads(f.read_text()) for f in out.glob("training.2*.json")]
+    assert kept and all(len(units) == 2 for units in kept)
 
     # Classic MuJoCo only (the reference engine): MJX would compile every tool's env again.
     evaluate = ["--eval-only", "--eval-episodes", "2", "--eval-physics", "mujoco"]
@@ -130,6 +148,8 @@ def test_trains_seeds_together_skips_finished_units_and_evaluates(reproduce, tmp
     text = json.dumps(table)
     for method in ("SAC", "PC", "PC+Prior"):
         assert f'"{method}"' in text
+    # The baselines ran on the grid's tool only, beside its policies.
+    assert {row["tool"] for row in table["results"]} == {"normal_wrench"}
     assert (out / "paper" / "success_bars.png").is_file()
     assert len(json.loads((out / "training.json").read_text())) == 2
     capsys.readouterr()

@@ -1,7 +1,7 @@
 """Reproduce the paper's experiment: SAC with and without anchor, 3 seeds, four tools.
 
     python train/reproduce_paper.py                 # the GPU sizes (train/gpu.toml)
-    python train/reproduce_paper.py --quick         # a CPU-sized smoke run of the same grid
+    python train/reproduce_paper.py --quick         # a CPU-sized smoke run (in runs/paper_quick/)
     python train/reproduce_paper.py --moving-grasp  # also the moving-grasp grid (past the paper)
 
 Every (tool, anchor, grasp) unit trains its seeds together under `vmap` (one compiled
@@ -34,6 +34,7 @@ from mjx_toolgym._cli import (
     atomic_write,
     check_out_dir,
     enable_compile_cache,
+    keep_earlier_files,
     one_line_parser,
 )
 from mjx_toolgym.evaluate import PHYSICS
@@ -47,6 +48,9 @@ from mjx_toolgym.train import (
     load_config_file,
     read_saved_config,
 )
+
+QUICK_DIR = "runs/paper_quick"
+"""Where `--quick` trains and writes by default: not `results/paper`, the committed grid."""
 
 QUICK = dict(
     num_envs=16,
@@ -210,7 +214,11 @@ def train_unit(config: trainer.TrainConfig, seeds: list[int], unit_dir: Path) ->
     check_unit_config(unit_dir, config, seeds)
     done = finished_record(unit_dir)
     if done is not None and done["env_steps_per_seed"] >= config.total_steps:
-        print(f"{unit_dir.name}: done already, skipping", flush=True)
+        print(
+            f"{unit_dir.name}: done already ({done['env_steps_per_seed']:,} env steps per seed, "
+            f"--total-steps {config.total_steps:,}), skipping",
+            flush=True,
+        )
         return done
     manager = checkpoint.CheckpointManager(unit_dir / "checkpoints")
     earlier_wall_s = 0.0
@@ -256,7 +264,8 @@ def train_unit(config: trainer.TrainConfig, seeds: list[int], unit_dir: Path) ->
     best = {seed: best_score(unit_dir / f"seed{seed}" / BEST_POLICY) for seed in seeds}
     device = jax.devices()[0]
     print(
-        f"{unit_dir.name}: {len(seeds)} seeds x {config.num_envs} envs on {device.device_kind}, "
+        f"{unit_dir.name}: {len(seeds)} seed{'s' if len(seeds) != 1 else ''} x "
+        f"{config.num_envs} envs on {device.device_kind}, "
         f"{config.num_epochs} epochs (compiling...)",
         flush=True,
     )
@@ -349,7 +358,9 @@ def evaluate_grid(
                 continue
             for seed in unit["seeds"]:
                 argv += ["--policy", str(runs_dir / unit["unit"] / f"seed{seed}" / policy_file)]
-        argv += ["--baseline", "pc", "--baseline", "pc_prior", "--tool", "all"]
+        # Baselines on the policies' tools (evaluate's default), not all four: a grid of
+        # some tools gets no rows of baselines without a policy beside them.
+        argv += ["--baseline", "pc", "--baseline", "pc_prior"]
         argv += ["--physics", physics, "--out", str(out / ("moving_grasp" if moving else "paper"))]
         if moving:
             argv += ["--moving-grasp"]
@@ -371,7 +382,12 @@ def build_parser() -> argparse.ArgumentParser:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--quick", action="store_true", help="CPU sizes (a smoke run)")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help=f"CPU sizes (a smoke run); its --runs-dir and --out default to {QUICK_DIR}/ and "
+        f"{QUICK_DIR}/results, away from the committed results",
+    )
     parser.add_argument("--config", default="gpu", help="TOML config for the GPU sizes")
     parser.add_argument("--tools", nargs="+", default=list(TOOLS), choices=TOOLS)
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
@@ -417,8 +433,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--moving-grasp", action="store_true", help="add the moving-grasp grid")
     parser.add_argument("--only-moving-grasp", action="store_true", help="only that grid")
-    parser.add_argument("--runs-dir", default="runs/paper", help="where runs are saved")
-    parser.add_argument("--out", default="results/paper", help="where results are written")
+    parser.add_argument("--runs-dir", help="where runs are saved (default runs/paper)")
+    parser.add_argument(
+        "--out",
+        help="where results are written (default results/paper); an earlier training.json "
+        "there is kept, renamed by its time",
+    )
     parser.add_argument("--eval-episodes", type=int, help="cut the protocol's instance counts")
     parser.add_argument(
         "--eval-physics",
@@ -450,6 +470,10 @@ def run(args: argparse.Namespace) -> int:
     if args.eval_only and args.skip_eval:
         raise UsageError("--eval-only and --skip-eval exclude each other: drop one")
     enable_compile_cache()
+    if args.runs_dir is None:
+        args.runs_dir = QUICK_DIR if args.quick else "runs/paper"
+    if args.out is None:
+        args.out = f"{QUICK_DIR}/results" if args.quick else "results/paper"
     base = dict(QUICK) if args.quick else load_config_file(args.config)
     if args.total_steps is not None:
         base["total_steps"] = args.total_steps
@@ -523,7 +547,11 @@ def run(args: argparse.Namespace) -> int:
                     )
     summary = Path(args.out) / "training.json"
     summary.parent.mkdir(parents=True, exist_ok=True)
-    summary.write_text(json.dumps(units, indent=2))
+    # The summary names this call's units only: an earlier call's (another --tools, the
+    # committed grid) is kept under its time rather than replaced.
+    for kept in keep_earlier_files([summary]):
+        print(f"the earlier {summary.name} is kept as {kept}", flush=True)
+    atomic_write(summary, json.dumps(units, indent=2))
     if not args.skip_eval:
         evaluate_grid(
             units,
