@@ -666,7 +666,27 @@ def markdown_table(rows: Sequence[Mapping[str, Any]]) -> str:
                 f"{_percent(g['mjx_success'])} | {100 * g['gap']:+.1f} | "
                 f"{_percent(g['same_outcome'])} |"
             )
-    return "\n".join(lines)
+    return "\n".join([*lines, "", task_note(rows)])
+
+
+def task_note(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The task settings the rows were judged on, past the defaults, as one line.
+
+    A policy is judged on the task its file records (contact, moving grasp, noise, episode
+    length), which the table itself does not show.
+    """
+
+    def text(task: Mapping[str, Any]) -> str:
+        return ", ".join(f"{k}={v}" for k, v in sorted(task.items())) or "the defaults"
+
+    tasks = {text(row.get("task", {})) for row in rows}
+    if len(tasks) <= 1:
+        return f"Task of every row: {tasks.pop() if tasks else 'the defaults'}."
+    per_row = (
+        f"{r['tool']} {r['method']} ({PHYSICS_LABELS[r['physics']]}): {text(r.get('task', {}))}"
+        for r in rows
+    )
+    return "Tasks: " + "; ".join(per_row) + "."
 
 
 def csv_text(rows: Sequence[Mapping[str, Any]]) -> str:

@@ -558,11 +558,16 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
             )
         env_steps = int(state.env_steps)
         rate = timed_steps / (now - loop_start) if timed_steps else steps_per_epoch / (now - tick)
+        # Two rates: `steps_per_s`, the mean since the first epoch with the held-out
+        # evaluations and checkpoints between epochs in it (what the ETA extrapolates), and
+        # `epoch_steps_per_s`, this epoch's training alone (the first one's holds the compile).
+        epoch_steps_per_s = steps_per_epoch / (now - tick)
         metrics.update(
             {
                 "env_steps": env_steps,
                 "grad_steps": int(state.grad_steps),
                 "steps_per_s": rate,
+                "epoch_steps_per_s": epoch_steps_per_s,
                 "wall_s": now - compile_start,
             }
         )
@@ -575,9 +580,7 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
             )
         else:  # no episode ended in this epoch: nothing to average
             episode_part = "return       -- | success    --"
-        # The epoch's own rate (held-out evaluations and checkpoints between epochs are in
-        # the ETA's average, not here); the first epoch's time is mostly the compile.
-        epoch_rate = f"{steps_per_epoch / (now - tick):>8,.0f}" if timed_steps else "      --"
+        epoch_rate = f"{epoch_steps_per_s:>8,.0f}" if timed_steps else "      --"
         line = (
             f"[{epoch + 1:>4}/{total_epochs}] steps {env_steps:>10,} | {epoch_rate} steps/s"
             f" | {episode_part}"

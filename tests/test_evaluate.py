@@ -114,6 +114,7 @@ def test_baseline_cli_writes_all_outputs_and_keeps_other_files(tmp_path, capsys)
     assert line["tool"] == "normal_wrench" and float(line["success"]) == row["success"]
     assert (out / "success_bars.png").read_bytes()[:4] == b"\x89PNG"
     assert "| normal_wrench | PC | MuJoCo |" in (out / "results.md").read_text()
+    assert "Task of every row: the defaults." in printed
 
     def instances(path):
         return json.loads(path.read_text())["results"][0]["instances"]
@@ -278,6 +279,24 @@ def test_baselines_beside_policies_run_on_their_task(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "the normal_wrench policies were trained on different tasks (contact: " in err
     assert err.count("\n") == 1 and not out.exists()
+
+
+def test_the_table_names_the_task_each_row_was_judged_on():
+    base = {"tool": "normal_wrench", "physics": "mujoco"}
+    soft = {**base, "method": "SAC", "task": {"contact": "soft"}}
+    assert evaluate.task_note([soft, {**soft, "method": "PC"}]) == (
+        "Task of every row: contact=soft."
+    )
+    moving = {
+        **base,
+        "method": "SAC w/o anchor",
+        "task": {"contact": "stiff", "grasp_pos_range": 0.003},
+    }
+    assert evaluate.task_note([soft, moving]) == (
+        "Tasks: normal_wrench SAC (MuJoCo): contact=soft; normal_wrench SAC w/o anchor "
+        "(MuJoCo): contact=stiff, grasp_pos_range=0.003."
+    )
+    assert evaluate.task_note([{**base, "method": "PC"}]) == "Task of every row: the defaults."
 
 
 def test_policy_for_another_tool_is_refused(tmp_path, capsys, policies):

@@ -397,10 +397,9 @@ def test_kill_and_resume_finishes(tmp_path):
     assert again.returncode == 2 and "--total-steps=400 is already done" in again.stderr
     assert "pass a larger --total-steps" in again.stderr and again.stderr.count("\n") == 1
     assert {f: (run_dir / f).read_bytes() for f in finished} == finished
-    epochs = [
-        json.loads(line)["epoch"] for line in (run_dir / "metrics.jsonl").read_text().splitlines()
-    ]
-    assert epochs == list(range(1, 21))  # 400 steps / 20 per epoch, no gap, no repeat
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in rows] == list(range(1, 21))  # 400 / 20 per epoch, no gap
+    assert all(r["epoch_steps_per_s"] > 0 and r["steps_per_s"] > 0 for r in rows)
     assert saved["config"]["tool"] == "normal_wrench"
     policy = load_policy(run_dir / "policy.npz", tool="normal_wrench", observation_size=15)
     assert policy(np.zeros(15)).shape == (4,)
