@@ -341,9 +341,12 @@ def plot_curves(rows, title):
     )
     suc.set(xlabel="env steps", ylabel="success", ylim=(-0.03, 1.03), title="success")
     suc.legend()
-    timed = rows[1:] or rows  # the first epoch's rate includes the compile
-    sps.plot([r["env_steps"] for r in timed], [r["steps_per_s"] for r in timed])
-    sps.set(xlabel="env steps", ylabel="env steps / s", title="throughput")
+    # Each epoch's own training rate (a run from before it was logged: the running mean);
+    # the first epoch's time holds the compile.
+    timed = rows[1:] or rows
+    key = "epoch_steps_per_s" if all("epoch_steps_per_s" in r for r in timed) else "steps_per_s"
+    sps.plot([r["env_steps"] for r in timed], [r[key] for r in timed])
+    sps.set(xlabel="env steps", ylabel="env steps / s (each epoch)", title="throughput")
     for ax in (ret, suc, sps):
         ax.grid(True, alpha=0.3)
     fig.suptitle(title)
