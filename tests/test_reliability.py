@@ -22,7 +22,7 @@ from mjx_toolgym.sac.checkpoint import CheckpointManager
 from mjx_toolgym.train import main
 
 # Timing fields differ between runs by nature; everything else in a metrics row must not.
-TIMING_KEYS = {"steps_per_s", "wall_s"}
+TIMING_KEYS = {"steps_per_s", "epoch_steps_per_s", "wall_s"}
 
 
 def _metrics(run_dir):
