@@ -198,9 +198,14 @@ def test_training_on_warp_follows_training_on_jax(tmp_path):
     assert done.returncode == 0, done.stdout + done.stderr
     assert "resumed" in done.stdout.lower()
     assert load_policy(run_dir / "policy.npz") is not None
-    # Switching the implementation is not a resume: the saved physics state is Warp's.
+    # Switching the implementation is not a resume: the saved physics state is Warp's. (A
+    # bare --resume takes the saved impl; the switch is asked for by the flag.)
     switched = subprocess.run(
-        _train_cmd(run_dir, "--resume"), env=_env(), capture_output=True, text=True, timeout=900
+        _train_cmd(run_dir, "--impl", "jax", "--resume"),
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=900,
     )
     assert switched.returncode == 2 and "impl='jax' differs" in switched.stderr
     # All of a machine's devices (devices=0), when it has several: one line, nothing written.
