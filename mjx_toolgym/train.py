@@ -264,9 +264,9 @@ def check_run_dir(run_dir: Path, config: TrainConfig, resume: bool) -> None:
         held = f"already holds a run (tool={saved.get('tool')!r}, seed={saved.get('seed')!r})"
         if latest_checkpoint_epoch(run_dir) is None:
             raise UsageError(
-                f"--run-dir={str(run_dir)!r} {held} that stopped before its first checkpoint, "
-                f"so there is nothing to resume; move or delete {run_dir} to start afresh "
-                "there, or choose another --run-dir"
+                f"--run-dir={str(run_dir)!r} {held} with no checkpoint yet; if it stopped "
+                f"before its first checkpoint there is nothing to resume: move or delete "
+                f"{run_dir} to start afresh there, or choose another --run-dir"
             )
         raise UsageError(
             f"--run-dir={str(run_dir)!r} {held}; pass --resume to continue it or choose "
@@ -396,8 +396,8 @@ def check_resumable(run_dir: Path, config: TrainConfig) -> None:
     latest = latest_checkpoint_epoch(run_dir)
     if latest is None:
         raise UsageError(
-            f"--resume: no checkpoint in {run_dir / 'checkpoints'}: the run stopped before its "
-            f"first one, so there is nothing to resume; move or delete {run_dir} and start "
+            f"--resume: no checkpoint in {run_dir / 'checkpoints'}; if the run stopped before "
+            f"its first one there is nothing to resume: move or delete {run_dir} and start "
             "without --resume to train afresh there, or choose another --run-dir"
         )
     if latest >= config.num_epochs:
