@@ -197,10 +197,13 @@ def saved_settings(run_dir: Path) -> dict[str, Any] | None:
     Returns:
       The settings, or None if `run_dir` holds no readable run record.
     """
+    saved_file = run_dir / CONFIG_FILE_NAME
+    if not saved_file.is_file():
+        return None
     try:
-        saved = json.loads((run_dir / CONFIG_FILE_NAME).read_text())["config"]
-    except (OSError, ValueError, KeyError, TypeError):
-        return None  # no run, or a damaged record: check_run_dir says which
+        saved = read_saved_config(saved_file, "")
+    except UsageError:
+        return None  # a damaged record: check_run_dir names it
     if not isinstance(saved, dict):
         return None
     known = {f.name for f in dataclasses.fields(TrainConfig)}
@@ -241,7 +244,7 @@ def read_saved_config(saved_file: Path, fix: str) -> dict[str, Any]:
     """
     try:
         return json.loads(saved_file.read_text())["config"]
-    except (json.JSONDecodeError, KeyError) as err:
+    except (json.JSONDecodeError, KeyError, TypeError) as err:
         raise UsageError(f"{saved_file} is corrupt ({err}); {fix}") from err
 
 
