@@ -85,6 +85,7 @@ from mjx_toolgym._cli import (
     check_out_dir,
     enable_compile_cache,
     keep_earlier_files,
+    one_line_parser,
     package_versions,
 )
 from mjx_toolgym.classic import make_classic_env
@@ -118,13 +119,6 @@ def _comma(values: Sequence[int]) -> str:
     # A comma-list flag's default as a command-line string: --help shows it as one would
     # type it, and argparse parses a string default with the flag's own `type`.
     return ",".join(map(str, values))
-
-
-class _OneLineParser(argparse.ArgumentParser):
-    """An argparse parser whose errors are one line on stderr (no usage dump), exit code 2."""
-
-    def error(self, message: str):
-        _fail(message)
 
 
 def _fail(message: str) -> NoReturn:
@@ -230,7 +224,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     Returns:
       The options, with `num_envs`, `train_seed` as lists and `train_hidden` as a tuple of ints.
     """
-    parser = _OneLineParser(
+    parser = one_line_parser(
         prog=PROG, description=__doc__.splitlines()[0], formatter_class=_HelpFormatter
     )
     parser.add_argument("--tool", default="normal_wrench", choices=TOOLS, help="the task")
@@ -355,7 +349,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         action="store_true",
         help="time-to-threshold only: skip the matched throughput epochs of both trainers",
     )
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except UsageError as err:
+        _fail(str(err))
     if args.train_skip_throughput and args.train_seconds is None:
         _fail(
             "--train-skip-throughput leaves nothing to run without time-to-threshold: add "

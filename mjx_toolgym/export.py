@@ -134,7 +134,11 @@ class NumpyPolicy:
         self._normalize = metadata["normalize_obs"]
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        """The mean action, squashed: what the evaluation protocol runs."""
+        """The mean action, squashed: what the evaluation protocol runs.
+
+        Raises:
+          ValueError: `obs`'s last axis is not the policy's `observation_size`.
+        """
         return np.tanh(self._outputs(obs)[..., : self.action_size])
 
     def sample(self, obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -155,9 +159,12 @@ class NumpyPolicy:
         """The last layer's raw outputs: the mean, then the unbounded log-std."""
         x = np.asarray(obs, np.float32)
         if x.shape[-1] != self.observation_size:
-            raise PolicyFileError(
-                f"observation has size {x.shape[-1]}; this {self.tool} policy expects "
-                f"{self.observation_size}"
+            # The caller's input, not the file, is wrong: a plain ValueError.
+            anchor = "with" if self.anchor else "without"
+            raise ValueError(
+                f"observation has size {x.shape[-1]}; this {self.tool} policy (trained "
+                f"{anchor} the anchor) expects {self.observation_size}: build it with "
+                "mjx_toolgym.obs.build_observation for the policy's tool and anchor setting"
             )
         if self._normalize:
             x = np.clip((x - self._mean) / self._std, -10.0, 10.0)

@@ -388,15 +388,23 @@ def check_memory(
     return buffer_bytes, env_bytes
 
 
-def check_resumable(run_dir: Path, config: TrainConfig) -> None:
+def check_resumable(run_dir: Path, config: TrainConfig):
     """Refuses a `--resume` with no checkpoint to start from or no epoch left to train.
+
+    Returns:
+      The run's `CheckpointManager`, opened once here for the resume to restore from.
 
     Raises:
       UsageError: the run stopped before its first checkpoint, or its newest checkpoint has
         reached `config.num_epochs` (a resume would train nothing yet rewrite the run's
         final files); the message says what to do instead.
     """
-    latest = latest_checkpoint_epoch(run_dir)
+    from mjx_toolgym.sac.checkpoint import CheckpointManager
+
+    checkpoints = (run_dir / "checkpoints").absolute()
+    # Opened only where the folder exists: opening one creates it.
+    manager = CheckpointManager(checkpoints) if checkpoints.is_dir() else None
+    latest = manager.latest_epoch() if manager is not None else None
     if latest is None:
         raise UsageError(
             f"--resume: no checkpoint in {run_dir / 'checkpoints'}; if the run stopped before "
@@ -410,6 +418,7 @@ def check_resumable(run_dir: Path, config: TrainConfig) -> None:
             f"(checkpoint of epoch {latest} of {config.num_epochs}, {done:,} env steps); pass "
             "a larger --total-steps to train it on"
         )
+    return manager
 
 
 def record_resume(run_dir: Path, config: TrainConfig, from_epoch: int, device: str) -> None:
@@ -477,10 +486,8 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
 
     enable_compile_cache()
     check_run_dir(run_dir, config, resume)
-    checkpoints = (run_dir / "checkpoints").absolute()
-    if resume:
-        # Before any build: the train step's compile would take minutes for nothing.
-        check_resumable(run_dir, config)
+    # On --resume, before any build: the train step's compile would take minutes for nothing.
+    resumed_manager = check_resumable(run_dir, config) if resume else None
     from mjx_toolgym.sac import parallel
 
     parallel.maybe_initialize_distributed()
@@ -496,7 +503,8 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
     epoch_fn = jit_epoch(fns, config, shardings)
     evaluate_fn = jax.jit(fns.evaluate)
     held_out = eval_keys(config.eval_episodes)
-    manager = checkpoint.CheckpointManager(checkpoints)
+    # A new run's folder is made only once every check before the build has passed.
+    manager = resumed_manager or checkpoint.CheckpointManager((run_dir / "checkpoints").absolute())
 
     print("compiling the training step with XLA (a minute or two on a CPU)...", flush=True)
     compile_start = time.time()

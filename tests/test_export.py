@@ -117,8 +117,9 @@ def test_wrong_files_are_refused_with_the_reason(tmp_path):
     junk.write_bytes(b"not a zip")
     with pytest.raises(PolicyFileError, match="not an mjx_toolgym policy file"):
         load_policy(junk)
-    with pytest.raises(PolicyFileError, match="observation has size 3"):
+    with pytest.raises(ValueError, match="observation has size 3") as wrong_input:
         load_policy(path)(np.zeros(3))
+    assert not isinstance(wrong_input.value, PolicyFileError)  # the file is fine
 
 
 def test_a_folder_or_a_file_of_another_kind_is_named_as_such(tmp_path):

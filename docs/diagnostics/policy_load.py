@@ -50,6 +50,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
+# isort: split
+# Before brax and mujoco.mjx: it makes mujoco.mjx's first import, Warp's probe off stdout.
+from mjx_toolgym import _quiet_mjx  # noqa: F401
+
+# isort: split
 import jax
 import jax.numpy as jnp
 import numpy as np

@@ -27,6 +27,11 @@ from __future__ import annotations
 import contextlib
 from collections.abc import Iterator
 
+# isort: split
+# Before brax and mujoco.mjx: it makes mujoco.mjx's first import, Warp's probe off stdout.
+from mjx_toolgym import _quiet_mjx  # noqa: F401
+
+# isort: split
 import jax
 import jax.numpy as jnp
 from mujoco import mjx
