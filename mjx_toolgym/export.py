@@ -286,15 +286,20 @@ def export_run(run_dir: str | Path, out: str | Path | None = None, log: Any = pr
     fns = make_train_fns(config)
     template = jax.eval_shape(fns.init, jax.random.PRNGKey(0))
     template = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), template)
-    manager = CheckpointManager(run_dir / "checkpoints")
+    checkpoints = run_dir / "checkpoints"
+    not_yet = (
+        "the run has not finished an epoch yet; export it once it has (a run stopped before "
+        "its first checkpoint has nothing to export or resume: train it again)"
+    )
+    if not checkpoints.is_dir():
+        # Checked here: opening the manager would create the folder, and export writes nothing
+        # but the policy file.
+        raise PolicyFileError(f"no checkpoint in {checkpoints.absolute()}: {not_yet}")
+    manager = CheckpointManager(checkpoints)
     try:
         state, epoch, _ = manager.restore_latest(template, False)
     except NoCheckpointError as err:
-        raise PolicyFileError(
-            f"{err}: the run has not finished an epoch yet; export it once it has (a run "
-            "stopped before its first checkpoint has nothing to export or resume: train it "
-            "again)"
-        ) from err
+        raise PolicyFileError(f"{err}: {not_yet}") from err
     except ValueError as err:
         raise PolicyFileError(f"{err}: nothing to export from {run_dir}") from err
     env_steps = int(state.env_steps)

@@ -196,7 +196,12 @@ def test_export_cli_writes_the_checkpointed_actor(tmp_path, capsys):
     assert export_main([str(unfinished)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "has not finished an epoch" in err
-    assert "start without --resume" not in err and not (unfinished / "policy.npz").exists()
+    assert "start without --resume" not in err
+    assert sorted(p.name for p in unfinished.iterdir()) == ["config.json"]  # nothing written
+    # One killed after it made its checkpoint folder, before the first save: the same line.
+    (unfinished / "checkpoints").mkdir()
+    assert export_main([str(unfinished)]) == 2
+    assert "has not finished an epoch" in capsys.readouterr().err
 
 
 def test_export_keeps_a_newer_policy_when_the_newest_checkpoint_is_damaged(tmp_path, capsys):

@@ -41,10 +41,10 @@ class Transition:
 class ReplayState:
     """The ring buffer, every field of a transition packed side by side in one array.
 
-    One array rather than one per field: each gradient step samples with a single gather
-    (and each env step inserts with a single scatter) instead of six. On an H100 this did
-    not change training throughput measurably (docs/DESIGN.md); it keeps one leaf to shard
-    and checkpoint.
+    One array rather than one per field: each env step draws the batches of all its gradient
+    steps with a single gather (and inserts with a single scatter) instead of six. On an
+    H100 this did not change training throughput measurably (docs/DESIGN.md); it keeps one
+    leaf to shard and checkpoint.
 
     Attributes:
       rows: `(capacity, 2 * obs_size + action_size + 3)` float32; each row is
