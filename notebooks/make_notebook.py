@@ -395,8 +395,10 @@ if POLICY_PATH.is_file() and (RUN_PATH / "final_eval.json").is_file():
         "delete this one, to train afresh)"
     )
 else:
-    checkpoints = RUN_PATH / "checkpoints"
-    has_checkpoint = checkpoints.is_dir() and any(p.name.isdigit() for p in checkpoints.iterdir())
+    # train's own test of a resumable run (orbax's newest finished step, not a folder name).
+    from mjx_toolgym.train import latest_checkpoint_epoch
+
+    has_checkpoint = latest_checkpoint_epoch(RUN_PATH) is not None
     if (RUN_PATH / "config.json").is_file() and has_checkpoint:
         print(f"{RUN_PATH} holds an unfinished run: resuming it from its last checkpoint")
         train_args.append("--resume")
