@@ -13,6 +13,32 @@ from mjx_toolgym.tasks import TOOLS, TaskConfig, ToolSpec, tool_spec
 
 __version__ = "0.1.0"
 
+GYMNASIUM_IDS = {
+    tool: "mjx_toolgym/" + "".join(word.capitalize() for word in tool.split("_")) + "-v0"
+    for tool in TOOLS
+}
+"""Each tool's classic-MuJoCo twin in Gymnasium's registry, e.g.
+`gymnasium.make("mjx_toolgym/NormalWrench-v0", anchor=False)`; keywords go to
+`make_classic_env`."""
+
+
+def _register_gymnasium() -> None:
+    # On import, as Gymnasium's third-party packages do. The entry point is a string, so
+    # mujoco loads only when an env is made. The episode length is the task's own
+    # (`episode_length`): no TimeLimit wrapper over it.
+    try:
+        import gymnasium
+    except ImportError:  # a numpy-only install that loads exported policies
+        return
+    for tool, env_id in GYMNASIUM_IDS.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(
+                env_id, entry_point="mjx_toolgym.classic:make_classic_env", kwargs={"tool": tool}
+            )
+
+
+_register_gymnasium()
+
 _LAZY = {
     "make_env": "mjx_toolgym.env",
     "make_classic_env": "mjx_toolgym.classic",
@@ -27,4 +53,4 @@ def __getattr__(name: str) -> Any:
     raise AttributeError(f"module 'mjx_toolgym' has no attribute {name!r}")
 
 
-__all__ = ["TOOLS", "TaskConfig", "ToolSpec", "tool_spec", "__version__", *_LAZY]
+__all__ = ["GYMNASIUM_IDS", "TOOLS", "TaskConfig", "ToolSpec", "tool_spec", "__version__", *_LAZY]

@@ -48,6 +48,11 @@ class ClassicToolEnv(gym.Env):
         model_path: str | None = None,
         render_mode: str | None = None,
     ):
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(
+                f"render_mode={render_mode!r}: this env renders only offscreen; use "
+                "render_mode='rgb_array' (render() returns the frame) or None"
+            )
         self.tool = tool
         self.tool_spec = tool_spec(tool)
         self.config = config
@@ -199,7 +204,10 @@ class ClassicToolEnv(gym.Env):
 
     def render(self, camera: str = "overview", width: int = 480, height: int = 360):
         """An RGB frame (height, width, 3) of the current state, rendered offscreen."""
-        if self._renderer is None or self._renderer.width != width:
+        if self._renderer is None or (self._renderer.width, self._renderer.height) != (
+            width,
+            height,
+        ):
             self._renderer = mujoco.Renderer(self.model, height=height, width=width)
         self._renderer.update_scene(self.data, camera=camera)
         return self._renderer.render()

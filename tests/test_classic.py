@@ -109,3 +109,44 @@ def test_fixed_grasp_env_ignores_an_episodes_grasp():
         options={"episode": {**episode, "grasp": np.array([3e-3, -2e-3, 0.05])}}
     )
     assert not np.allclose(moved, nominal)
+
+
+def test_each_tool_is_made_through_gymnasiums_registry():
+    import subprocess
+    import sys
+
+    import gymnasium
+
+    # Registered on `import mjx_toolgym`, which still leaves mujoco unloaded.
+    code = "import sys, mjx_toolgym; assert 'mujoco' not in sys.modules; print('ok')"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.stdout == "ok\n", done.stderr
+    assert set(mjx_toolgym.GYMNASIUM_IDS) == set(mjx_toolgym.TOOLS)
+    for tool, env_id in mjx_toolgym.GYMNASIUM_IDS.items():
+        made = gymnasium.make(env_id)
+        assert made.unwrapped.tool == tool and made.spec.max_episode_steps is None
+        observation, _ = made.reset(seed=3)
+        direct, _ = mjx_toolgym.make_classic_env(tool).reset(seed=3)
+        np.testing.assert_array_equal(observation, direct)  # the same env, the same episode
+    # Keywords are the task's options; a wrong one or a mode it cannot render is refused.
+    no_anchor = gymnasium.make("mjx_toolgym/Screwdriver-v0", anchor=False, episode_length=3)
+    observation, _ = no_anchor.reset(seed=0)
+    assert not observation[no_anchor.unwrapped.obs_layout["ee_pose"]].any()
+    steps = 0
+    truncated = False
+    while not truncated:
+        *_, truncated, _ = no_anchor.step(np.zeros(4, np.float32))
+        steps += 1
+    assert steps == 3  # the task's own episode length, no TimeLimit over it
+    with pytest.raises(ValueError, match="unknown task option 'anchr'"):
+        gymnasium.make("mjx_toolgym/NormalWrench-v0", anchr=False)
+    with pytest.raises(ValueError, match="render_mode='human'.*'rgb_array'"):
+        gymnasium.make("mjx_toolgym/NormalWrench-v0", render_mode="human")
+
+
+def test_render_follows_a_change_of_frame_size():
+    env = mjx_toolgym.make_classic_env("normal_wrench", render_mode="rgb_array")
+    env.reset(seed=0)
+    assert env.render(width=64, height=48).shape == (48, 64, 3)
+    assert env.render(width=64, height=32).shape == (32, 64, 3)  # same width, new height
+    env.close()
