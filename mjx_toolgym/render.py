@@ -1033,7 +1033,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 )
             print(f"wrote {path} ({count} frames, {path.stat().st_size / 1024:.0f} KiB)")
     except UsageError as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"python -m mjx_toolgym.render: error: {err}", file=sys.stderr)
         return 2
     return 0
 

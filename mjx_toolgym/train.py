@@ -660,10 +660,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         config, run_dir, resume, extra = parse_args(argv)
         run(config, run_dir, resume, extra)
     except UsageError as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"python -m mjx_toolgym.train: error: {err}", file=sys.stderr)
         return 2
     except RuntimeError as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"python -m mjx_toolgym.train: error: {err}", file=sys.stderr)
         return 1
     return 0
 

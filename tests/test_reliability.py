@@ -269,3 +269,14 @@ def test_wheel_installs_and_runs_outside_the_repo(tmp_path):
         [str(python), "-c", script], cwd=tmp_path, capture_output=True, text=True, timeout=900
     )
     assert done.returncode == 0 and "ok" in done.stdout, done.stdout + done.stderr
+    # The console scripts (`mjx-toolgym-train` is `python -m mjx_toolgym.train`, ...).
+    for command in ("train", "evaluate", "export", "render", "bench"):
+        script_path = venv / "bin" / f"mjx-toolgym-{command}"
+        helped = subprocess.run(
+            [str(script_path), "--help"], cwd=tmp_path, capture_output=True, text=True
+        )
+        assert helped.returncode == 0 and "usage:" in helped.stdout, command + helped.stderr
+        refused = subprocess.run(
+            [str(script_path), "--no-such-flag"], cwd=tmp_path, capture_output=True, text=True
+        )
+        assert refused.returncode == 2 and len(refused.stderr.strip().splitlines()) == 1

@@ -212,7 +212,7 @@ def test_pc_gets_stuck_on_contact(tmp_path):
 def test_bad_input_exits_2_with_one_line(argv, message, capsys, tmp_path):
     assert render.main(argv + ["--out", str(tmp_path / "x.gif")] * ("--out" not in argv)) == 2
     err = capsys.readouterr().err
-    assert err.startswith("error: ") and err.count("\n") == 1
+    assert err.startswith("python -m mjx_toolgym.render: error: ") and err.count("\n") == 1
     assert message in err
     assert not (tmp_path / "x.gif").exists()
 
@@ -238,7 +238,8 @@ def test_bad_output_and_values_are_refused_before_rendering(argv, message, capsy
         argv += ["--out", str(tmp_path / "x.gif")]
     assert render.main(argv) == 2
     err = capsys.readouterr().err
-    assert err.startswith("error: ") and err.count("\n") == 1 and message in err
+    assert err.startswith("python -m mjx_toolgym.render: error: ") and err.count("\n") == 1
+    assert message in err
     assert not (tmp_path / "x.gif").exists() and not (tmp_path / "g").exists()
 
 
@@ -293,4 +294,6 @@ def test_module_runs_as_a_script():
         timeout=120,
     )
     assert done.returncode == 2
-    assert done.stderr.strip() == "error: --episodes=0 must be positive"
+    assert (
+        done.stderr.strip() == "python -m mjx_toolgym.render: error: --episodes=0 must be positive"
+    )

@@ -461,7 +461,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return run(build_parser().parse_args(argv))
     except UsageError as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"python train/reproduce_paper.py: error: {err}", file=sys.stderr)
         return 2
 
 
