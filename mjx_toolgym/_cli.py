@@ -23,8 +23,28 @@ class UsageError(ValueError):
     """A user error: printed as one line, exit code 2."""
 
 
+VERSION_PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "flax", "brax")
+"""The packages `--version` names beside mjx_toolgym: what a bug report needs."""
+
+
+class _VersionAction(argparse.Action):
+    """`--version`: the project's version and its engine's, looked up only when asked."""
+
+    def __init__(self, option_strings: list[str], dest: str = argparse.SUPPRESS, **kwargs: Any):
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from mjx_toolgym import __version__
+
+        versions = package_versions(VERSION_PACKAGES)
+        parts = ", ".join(f"{name} {version}" for name, version in versions.items())
+        print(f"mjx_toolgym {__version__} ({parts})")  # stdout, as argparse's own version
+        parser.exit()
+
+
 def one_line_parser(hint: str = "", **kwargs: Any) -> argparse.ArgumentParser:
-    """An argparse parser whose errors raise `UsageError` (one line, exit 2), not a usage dump.
+    """An argparse parser whose errors raise `UsageError` (one line, exit 2), not a usage dump,
+    with a `--version` that prints the project's and its engine's versions.
 
     Args:
       hint: appended to every argparse error message (e.g. where to find `--help`).
@@ -35,7 +55,14 @@ def one_line_parser(hint: str = "", **kwargs: Any) -> argparse.ArgumentParser:
         def error(self, message: str):
             raise UsageError(message + hint)
 
-    return OneLineParser(**kwargs)
+    parser = OneLineParser(**kwargs)
+    parser.add_argument(
+        "--version",
+        action=_VersionAction,
+        help="print mjx_toolgym's version and those of python, jax, mujoco, mujoco-mjx, flax "
+        "and brax, and exit",
+    )
+    return parser
 
 
 def _probe_folder(flag: str, given: str | Path, folder: Path) -> None:

@@ -79,9 +79,9 @@ def test_help_shows_every_default_and_the_comma_lists(capsys):
     # option's entry starts on a line of its own, indented two spaces.
     blocks = re.split(r"\n  (?=-)", out.split("options:", 1)[1])[1:]
     entries = {block.split()[0]: block for block in blocks}
-    assert len(entries) == 27, sorted(entries)  # --help and every flag
+    assert len(entries) == 28, sorted(entries)  # --help, --version and every flag
     for name, entry in entries.items():
-        if name not in ("-h,", "--train", "--train-skip-throughput"):
+        if name not in ("-h,", "--version", "--train", "--train-skip-throughput"):
             assert "(default: " in " ".join(entry.split()), name
     # The comma-list defaults are strings for --help, parsed by their flag's type.
     args = bench.parse_args([])

@@ -138,6 +138,12 @@ def test_each_tool_is_made_through_gymnasiums_registry():
         *_, truncated, _ = no_anchor.step(np.zeros(4, np.float32))
         steps += 1
     assert steps == 3  # the task's own episode length, no TimeLimit over it
+    # Gymnasium's vector API builds from the id too, the options passed to every env.
+    vector = gymnasium.make_vec("mjx_toolgym/RatchetWrench-v0", num_envs=2, anchor=False)
+    observations, _ = vector.reset(seed=[1, 2])
+    assert observations.shape == (2, 15) and not observations[:, :5].any()
+    assert not np.array_equal(observations[0], observations[1])  # a seed per env
+    vector.close()
     with pytest.raises(ValueError, match="unknown task option 'anchr'"):
         gymnasium.make("mjx_toolgym/NormalWrench-v0", anchr=False)
     with pytest.raises(ValueError, match="render_mode='human'.*'rgb_array'"):

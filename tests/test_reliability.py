@@ -280,3 +280,26 @@ def test_wheel_installs_and_runs_outside_the_repo(tmp_path):
             [str(script_path), "--no-such-flag"], cwd=tmp_path, capture_output=True, text=True
         )
         assert refused.returncode == 2 and len(refused.stderr.strip().splitlines()) == 1
+
+
+CLI_MODULES = ("train", "evaluate", "export", "render", "bench")
+
+
+def test_every_command_prints_its_versions_on_stdout(capsys):
+    import importlib
+
+    from mjx_toolgym import __version__
+
+    sys.path.insert(0, str(REPO))
+    try:
+        reproduce_paper = importlib.import_module("train.reproduce_paper")
+    finally:
+        sys.path.remove(str(REPO))
+    mains = [importlib.import_module(f"mjx_toolgym.{name}").main for name in CLI_MODULES]
+    for command_main in [*mains, reproduce_paper.main]:
+        with pytest.raises(SystemExit) as exited:
+            command_main(["--version"])
+        assert exited.value.code in (0, None)
+        out, err = capsys.readouterr()
+        assert out.startswith(f"mjx_toolgym {__version__} (python ") and not err
+        assert "mujoco-mjx 3." in out and "jax " in out
