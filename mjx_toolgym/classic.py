@@ -204,10 +204,8 @@ class ClassicToolEnv(gym.Env):
 
     def render(self, camera: str = "overview", width: int = 480, height: int = 360):
         """An RGB frame (height, width, 3) of the current state, rendered offscreen."""
-        if self._renderer is None or (self._renderer.width, self._renderer.height) != (
-            width,
-            height,
-        ):
+        renderer = self._renderer
+        if renderer is None or (renderer.width, renderer.height) != (width, height):
             self._renderer = mujoco.Renderer(self.model, height=height, width=width)
         self._renderer.update_scene(self.data, camera=camera)
         return self._renderer.render()

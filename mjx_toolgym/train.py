@@ -18,7 +18,7 @@ import time
 import tomllib
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mjx_toolgym._cli import (
     UsageError,
@@ -29,6 +29,9 @@ from mjx_toolgym._cli import (
 )
 from mjx_toolgym.sac.trainer import TrainConfig, make_train_config
 from mjx_toolgym.tasks import CONTACT_BEFORE_OPTION
+
+if TYPE_CHECKING:  # orbax loads with the checkpoint module, only when a run needs it
+    from mjx_toolgym.sac.checkpoint import CheckpointManager
 
 CONFIG_FILE_NAME = "config.json"
 CLI_ONLY = ("run_dir", "resume", "config")
@@ -388,7 +391,7 @@ def check_memory(
     return buffer_bytes, env_bytes
 
 
-def check_resumable(run_dir: Path, config: TrainConfig):
+def check_resumable(run_dir: Path, config: TrainConfig) -> CheckpointManager:
     """Refuses a `--resume` with no checkpoint to start from or no epoch left to train.
 
     Returns:
@@ -504,7 +507,11 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
     evaluate_fn = jax.jit(fns.evaluate)
     held_out = eval_keys(config.eval_episodes)
     # A new run's folder is made only once every check before the build has passed.
-    manager = resumed_manager or checkpoint.CheckpointManager((run_dir / "checkpoints").absolute())
+    manager = (
+        resumed_manager
+        if resumed_manager is not None
+        else checkpoint.CheckpointManager((run_dir / "checkpoints").absolute())
+    )
 
     print("compiling the training step with XLA (a minute or two on a CPU)...", flush=True)
     compile_start = time.time()
