@@ -20,7 +20,8 @@ held-out evaluation from PRNGKey(2**30 + i), while these come from numpy's PCG64
 The same episode dicts run in MJX with `--physics mjx` or `both` (`both` adds the sim-to-sim
 gap: MJX's success beside classic MuJoCo's, and how many instances end alike). A run of
 instances is one training seed for a policy, a block of 100 instances for a baseline (which
-is deterministic): the success spread is the standard deviation over runs.
+is deterministic; another `--episodes` is split into blocks of alike size, 150 as 75 + 75):
+the success spread is the standard deviation over runs.
 
 Writes `results.md`, `results.csv`, `results.json` and `success_bars.png` to `--out` (and
 nothing else) and prints the Markdown table. An earlier evaluation's four files there are
@@ -292,12 +293,20 @@ def evaluate_method(
 def baseline_runs(
     name: str, tool: str, episodes: int = BASELINE_INSTANCES, **task_overrides: Any
 ) -> list[tuple[Controller, list[Episode]]]:
-    """A baseline's runs: its controller on consecutive blocks of `POLICY_INSTANCES`."""
+    """A baseline's runs: its controller on consecutive blocks of the instances.
+
+    `ceil(episodes / POLICY_INSTANCES)` blocks of sizes that differ by at most one
+    (`POLICY_INSTANCES` each for a multiple of it, as the protocol's 300): every run then
+    weighs alike in the spread, where a short last block (150 as 100 + 50) would count a
+    noisier rate as fully as the others.
+    """
     controller = make_baseline(name, tool, **task_overrides)
     instances = eval_episodes(tool, episodes, **task_overrides)
+    count = -(-episodes // POLICY_INSTANCES)
+    bounds = [i * episodes // count for i in range(count + 1)]
     return [
-        (controller, instances[i : i + POLICY_INSTANCES])
-        for i in range(0, episodes, POLICY_INSTANCES)
+        (controller, instances[start:end])
+        for start, end in zip(bounds[:-1], bounds[1:], strict=True)
     ]
 
 

@@ -64,6 +64,17 @@ def test_instances_are_fixed_distinct_and_in_range():
     assert not np.allclose(other["screw_pos"], first[0]["screw_pos"])  # tools differ
 
 
+def test_baseline_runs_are_blocks_of_alike_size_over_the_same_instances():
+    for episodes, sizes in [(20, [20]), (100, [100]), (150, [75, 75]), (250, [83, 83, 84])]:
+        runs = evaluate.baseline_runs("pc", "normal_wrench", episodes)
+        assert [len(block) for _, block in runs] == sizes, episodes
+    runs = evaluate.baseline_runs("pc", "normal_wrench", evaluate.BASELINE_INSTANCES)
+    assert [len(block) for _, block in runs] == [100, 100, 100]  # the protocol's three runs
+    pooled = [episode for _, block in runs for episode in block]
+    for ours, fixed in zip(pooled, eval_episodes("normal_wrench", 300), strict=True):
+        assert all(np.array_equal(ours[key], fixed[key]) for key in fixed)
+
+
 def test_summary_pools_instances_and_spreads_over_runs():
     fixed = {"pos_error": np.full(2, 0.002), "yaw_error": np.zeros(2), "length": [10.0, 80.0]}
     runs = [{"success": np.array(s, float), **fixed} for s in ([1, 1], [0, 1], [0, 0])]
