@@ -20,6 +20,7 @@ import numpy as np
 
 from mjx_toolgym._cli import package_versions
 
+PROG = "python -m mjx_toolgym.export"
 FORMAT = "mjx_toolgym.policy"
 FORMAT_VERSION = 1
 
@@ -291,11 +292,10 @@ def export_run(run_dir: str | Path, out: str | Path | None = None, log: Any = pr
         "the run has not finished an epoch yet; export it once it has (a run stopped before "
         "its first checkpoint has nothing to export or resume: train it again)"
     )
-    if not checkpoints.is_dir():
-        # Checked here: opening the manager would create the folder, and export writes nothing
-        # but the policy file.
+    # Export writes nothing but the policy file: not even an empty checkpoints folder.
+    manager = CheckpointManager.open_existing(checkpoints)
+    if manager is None:
         raise PolicyFileError(f"no checkpoint in {checkpoints.absolute()}: {not_yet}")
-    manager = CheckpointManager(checkpoints)
     try:
         state, epoch, _ = manager.restore_latest(template, False)
     except NoCheckpointError as err:
@@ -340,7 +340,7 @@ def build_parser():
     from mjx_toolgym._cli import one_line_parser
 
     parser = one_line_parser(
-        prog="python -m mjx_toolgym.export",
+        prog=PROG,
         description="Export the policy of a training run's newest loadable checkpoint to a "
         "numpy-only policy.npz (run by python -m mjx_toolgym.evaluate).",
     )
@@ -360,7 +360,7 @@ def main(argv: list[str] | None = None) -> int:
             check_out_file("--out", args.out)
         print(f"wrote {export_run(args.run_dir, args.out)}")
     except (UsageError, PolicyFileError, ValueError) as err:
-        print(f"python -m mjx_toolgym.export: error: {err}", file=sys.stderr)
+        print(f"{PROG}: error: {err}", file=sys.stderr)
         return 2
     return 0
 

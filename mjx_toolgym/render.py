@@ -53,6 +53,7 @@ import numpy as np
 
 from mjx_toolgym._cli import UsageError, check_out_dir, check_out_file, one_line_parser
 
+PROG = "python -m mjx_toolgym.render"
 FOLLOW = "follow"
 CAMERAS = (FOLLOW, "closeup", "overview")
 """`follow` tracks the tool and the target (`follow_camera`); the others are the model's."""
@@ -859,7 +860,7 @@ def failure_gallery(
 def build_parser():
     """The argparse parser of `python -m mjx_toolgym.render`; its errors raise `UsageError`."""
     parser = one_line_parser(
-        prog="python -m mjx_toolgym.render",
+        prog=PROG,
         description="Render episodes (or a gallery of failures) of a policy in classic MuJoCo.",
     )
     source = parser.add_mutually_exclusive_group()
@@ -1033,7 +1034,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 )
             print(f"wrote {path} ({count} frames, {path.stat().st_size / 1024:.0f} KiB)")
     except UsageError as err:
-        print(f"python -m mjx_toolgym.render: error: {err}", file=sys.stderr)
+        print(f"{PROG}: error: {err}", file=sys.stderr)
         return 2
     return 0
 

@@ -33,6 +33,7 @@ from mjx_toolgym.tasks import CONTACT_BEFORE_OPTION
 if TYPE_CHECKING:  # orbax loads with the checkpoint module, only when a run needs it
     from mjx_toolgym.sac.checkpoint import CheckpointManager
 
+PROG = "python -m mjx_toolgym.train"
 CONFIG_FILE_NAME = "config.json"
 CLI_ONLY = ("run_dir", "resume", "config")
 
@@ -89,8 +90,8 @@ def build_parser(defaults: TrainConfig):
 
     docs = _field_docs()
     parser = one_line_parser(
-        hint="; see python -m mjx_toolgym.train --help",
-        prog="python -m mjx_toolgym.train",
+        hint=f"; see {PROG} --help",
+        prog=PROG,
         description="Train SAC on a ToolGym task in MJX.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
@@ -287,14 +288,17 @@ def check_run_dir(run_dir: Path, config: TrainConfig, resume: bool) -> None:
         )
 
 
+def checkpoints_dir(run_dir: Path) -> Path:
+    """Where the run in `run_dir` keeps its checkpoints."""
+    return (run_dir / "checkpoints").absolute()
+
+
 def latest_checkpoint_epoch(run_dir: Path) -> int | None:
     """The newest checkpointed epoch of the run in `run_dir` (None: none), creating nothing."""
-    checkpoints = (run_dir / "checkpoints").absolute()
-    if not checkpoints.is_dir():
-        return None
     from mjx_toolgym.sac.checkpoint import CheckpointManager
 
-    return CheckpointManager(checkpoints).latest_epoch()
+    manager = CheckpointManager.open_existing(checkpoints_dir(run_dir))
+    return manager.latest_epoch() if manager is not None else None
 
 
 RESUMABLE_SETTINGS = frozenset(
@@ -404,9 +408,7 @@ def check_resumable(run_dir: Path, config: TrainConfig) -> CheckpointManager:
     """
     from mjx_toolgym.sac.checkpoint import CheckpointManager
 
-    checkpoints = (run_dir / "checkpoints").absolute()
-    # Opened only where the folder exists: opening one creates it.
-    manager = CheckpointManager(checkpoints) if checkpoints.is_dir() else None
+    manager = CheckpointManager.open_existing(checkpoints_dir(run_dir))
     latest = manager.latest_epoch() if manager is not None else None
     if latest is None:
         raise UsageError(
@@ -510,7 +512,7 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
     manager = (
         resumed_manager
         if resumed_manager is not None
-        else checkpoint.CheckpointManager((run_dir / "checkpoints").absolute())
+        else checkpoint.CheckpointManager(checkpoints_dir(run_dir))
     )
 
     print("compiling the training step with XLA (a minute or two on a CPU)...", flush=True)
@@ -667,10 +669,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         config, run_dir, resume, extra = parse_args(argv)
         run(config, run_dir, resume, extra)
     except UsageError as err:
-        print(f"python -m mjx_toolgym.train: error: {err}", file=sys.stderr)
+        print(f"{PROG}: error: {err}", file=sys.stderr)
         return 2
     except RuntimeError as err:
-        print(f"python -m mjx_toolgym.train: error: {err}", file=sys.stderr)
+        print(f"{PROG}: error: {err}", file=sys.stderr)
         return 1
     return 0
 

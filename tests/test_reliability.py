@@ -192,6 +192,10 @@ def test_broken_model_file_names_the_file(tmp_path):
         make_env("normal_wrench", model_path=str(bad))
 
 
+CLI_MODULES = ("train", "evaluate", "export", "render", "bench")
+"""The commands, each `python -m mjx_toolgym.<name>` and the console script `mjx-toolgym-<name>`."""
+
+
 @pytest.mark.slow
 def test_wheel_installs_and_runs_outside_the_repo(tmp_path):
     # Build from a copy of the sources: an in-place build leaves build/ and *.egg-info in the
@@ -270,7 +274,7 @@ def test_wheel_installs_and_runs_outside_the_repo(tmp_path):
     )
     assert done.returncode == 0 and "ok" in done.stdout, done.stdout + done.stderr
     # The console scripts (`mjx-toolgym-train` is `python -m mjx_toolgym.train`, ...).
-    for command in ("train", "evaluate", "export", "render", "bench"):
+    for command in CLI_MODULES:
         script_path = venv / "bin" / f"mjx-toolgym-{command}"
         helped = subprocess.run(
             [str(script_path), "--help"], cwd=tmp_path, capture_output=True, text=True
@@ -280,9 +284,6 @@ def test_wheel_installs_and_runs_outside_the_repo(tmp_path):
             [str(script_path), "--no-such-flag"], cwd=tmp_path, capture_output=True, text=True
         )
         assert refused.returncode == 2 and len(refused.stderr.strip().splitlines()) == 1
-
-
-CLI_MODULES = ("train", "evaluate", "export", "render", "bench")
 
 
 def test_every_command_prints_its_versions_on_stdout(capsys):

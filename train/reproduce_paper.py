@@ -49,6 +49,7 @@ from mjx_toolgym.train import (
     read_saved_config,
 )
 
+PROG = "python train/reproduce_paper.py"
 QUICK_DIR = "runs/paper_quick"
 """Where `--quick` trains and writes by default: not `results/paper`, the committed grid."""
 
@@ -377,8 +378,8 @@ def evaluate_grid(
 def build_parser() -> argparse.ArgumentParser:
     """The command line; its errors are one line (exit 2), not argparse's usage dump."""
     parser = one_line_parser(
-        hint=" (see python train/reproduce_paper.py --help)",
-        prog="python train/reproduce_paper.py",
+        hint=f" (see {PROG} --help)",
+        prog=PROG,
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -461,7 +462,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return run(build_parser().parse_args(argv))
     except UsageError as err:
-        print(f"python train/reproduce_paper.py: error: {err}", file=sys.stderr)
+        print(f"{PROG}: error: {err}", file=sys.stderr)
         return 2
 
 

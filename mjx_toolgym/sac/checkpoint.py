@@ -51,6 +51,15 @@ class CheckpointManager:
         # Where the last `restore_latest` moved damaged checkpoints to (None: it moved none).
         self.set_aside_note: str | None = None
 
+    @classmethod
+    def open_existing(cls, directory: Path) -> CheckpointManager | None:
+        """The manager of `directory` if that folder exists, else None, creating nothing.
+
+        For the checks that only read a run (is there a checkpoint?): opening a manager
+        creates its folder, which would leave an empty one in a run that had none.
+        """
+        return cls(directory) if Path(directory).is_dir() else None
+
     def _open(self) -> ocp.CheckpointManager:
         return ocp.CheckpointManager(
             self.directory, item_names=("state", "replay"), options=self._options
