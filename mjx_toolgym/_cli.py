@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import sys
 import time
 from collections.abc import Iterable
 from pathlib import Path
@@ -25,6 +26,25 @@ class UsageError(ValueError):
 
 VERSION_PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "flax", "brax")
 """The packages `--version` names beside mjx_toolgym: what a bug report needs."""
+
+
+CONSOLE_SCRIPT_PREFIX = "mjx-toolgym-"
+"""How the installed console scripts' names begin (`pyproject.toml`'s `[project.scripts]`)."""
+
+
+def program_name(module_prog: str) -> str:
+    """The command as the user typed it, for usage lines, errors and recorded command lines.
+
+    Args:
+      module_prog: the command's `python -m` form (e.g. `"python -m mjx_toolgym.train"`).
+
+    Returns:
+      The console script's name (`mjx-toolgym-train`) when the process runs through it, else
+      `module_prog`: under `python -m` `sys.argv[0]` is the module's file path, which is no
+      command, and under pytest it is pytest's.
+    """
+    script = os.path.basename(sys.argv[0]) if sys.argv else ""
+    return script if script.startswith(CONSOLE_SCRIPT_PREFIX) else module_prog
 
 
 class _VersionAction(argparse.Action):

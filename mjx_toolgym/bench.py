@@ -67,7 +67,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
 # isort: split
 # Before brax and mujoco.mjx: it makes mujoco.mjx's first import, Warp's probe off stdout.
@@ -87,6 +87,7 @@ from mjx_toolgym._cli import (
     keep_earlier_files,
     one_line_parser,
     package_versions,
+    program_name,
 )
 from mjx_toolgym.classic import make_classic_env
 from mjx_toolgym.env import MJX_IMPLS, check_warp_importable, make_env, random_rollout
@@ -119,11 +120,6 @@ def _comma(values: Sequence[int]) -> str:
     # A comma-list flag's default as a command-line string: --help shows it as one would
     # type it, and argparse parses a string default with the flag's own `type`.
     return ",".join(map(str, values))
-
-
-def _fail(message: str) -> NoReturn:
-    sys.stderr.write(f"{PROG}: error: {message}\n")
-    raise SystemExit(2)
 
 
 def _comma_ints(text: str, fix: str, accept: Callable[[list[int]], bool]) -> list[int]:
@@ -216,16 +212,19 @@ def _hidden(text: str) -> tuple[int, ...]:
 
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
-    """Parses the command line; bad input exits with code 2 and one line on stderr.
+    """Parses and checks the command line, the `--out` folder included, before any work.
 
     Args:
       argv: the arguments without the program name; None reads `sys.argv[1:]`.
 
     Returns:
       The options, with `num_envs`, `train_seed` as lists and `train_hidden` as a tuple of ints.
+
+    Raises:
+      UsageError: one line naming the flag, the value and the fix (`main` prints it, exit 2).
     """
     parser = one_line_parser(
-        prog=PROG, description=__doc__.splitlines()[0], formatter_class=_HelpFormatter
+        prog=program_name(PROG), description=__doc__.splitlines()[0], formatter_class=_HelpFormatter
     )
     parser.add_argument("--tool", default="normal_wrench", choices=TOOLS, help="the task")
     parser.add_argument(
@@ -349,34 +348,31 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
         action="store_true",
         help="time-to-threshold only: skip the matched throughput epochs of both trainers",
     )
-    try:
-        args = parser.parse_args(argv)
-    except UsageError as err:
-        _fail(str(err))
+    args = parser.parse_args(argv)
     if args.train_skip_throughput and args.train_seconds is None:
-        _fail(
+        raise UsageError(
             "--train-skip-throughput leaves nothing to run without time-to-threshold: add "
             "--train-success-threshold and --train-seconds, or drop it"
         )
     if (args.train_success_threshold is None) != (args.train_seconds is None):
-        _fail("--train-success-threshold and --train-seconds go together: give both or neither")
+        raise UsageError(
+            "--train-success-threshold and --train-seconds go together: give both or neither"
+        )
     if args.train_seconds is not None and not args.train:
-        _fail("--train-success-threshold/--train-seconds need --train")
+        raise UsageError("--train-success-threshold/--train-seconds need --train")
     if args.train_learning_starts is None:
         args.train_learning_starts = args.train_batch
     elif args.train_learning_starts < args.train_batch:
-        _fail(
+        raise UsageError(
             f"--train-learning-starts {args.train_learning_starts} is below --train-batch "
             f"{args.train_batch}: raise it, or leave it out (= the batch)"
         )
-    try:
-        check_out_dir("--out", args.out)  # before minutes of compiling, not after
-    except UsageError as err:
-        _fail(str(err))
+    check_out_dir("--out", args.out)  # before minutes of compiling, not after
     return args
 
 
 def _check_impl(impl: str) -> None:
+    """UsageError if `impl` is warp and MJX cannot run MuJoCo Warp here."""
     # Checked before anything is built, so a missing warp is one clear line, not a traceback.
     if impl != "warp":
         return
@@ -386,7 +382,7 @@ def _check_impl(impl: str) -> None:
         # stdout that `_quiet_mjx` kept it off.
         problem = f"MJX could not load MuJoCo Warp ({_quiet_mjx.WARP_PROBE_MESSAGE})"
     if problem:
-        _fail(f"--impl warp: {problem}, or --impl jax")
+        raise UsageError(f"--impl warp: {problem}, or --impl jax")
 
 
 def env_for(env, impl: str, num_envs: int):
@@ -989,7 +985,7 @@ def environment_info(argv: Sequence[str], cache_dir: str) -> dict[str, Any]:
     device = jax.devices()[0]
     return {
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "command": f"{PROG} {shlex.join(argv)}".strip(),
+        "command": f"{program_name(PROG)} {shlex.join(argv)}".strip(),
         "versions": package_versions(
             ("jax", "jaxlib", "mujoco", "mujoco-mjx", "brax"), python=False
         ),
@@ -1174,11 +1170,15 @@ def main(argv: Sequence[str] | None = None) -> int:
       argv: the arguments without the program name; None reads `sys.argv[1:]`.
 
     Returns:
-      0; bad input raises `SystemExit(2)` after one line on stderr.
+      0; 2 after one line on stderr for bad input, before anything is built or written.
     """
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = parse_args(argv)
-    _check_impl(args.impl)
+    try:
+        args = parse_args(argv)
+        _check_impl(args.impl)
+    except UsageError as err:
+        print(f"{program_name(PROG)}: error: {err}", file=sys.stderr)
+        return 2
     cache_dir = enable_compile_cache()
     env = make_env(args.tool)
     substeps = env.unwrapped.config.substeps

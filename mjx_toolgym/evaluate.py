@@ -60,6 +60,7 @@ from mjx_toolgym._cli import (
     keep_earlier_files,
     one_line_parser,
     package_versions,
+    program_name,
 )
 from mjx_toolgym.baselines import BASELINE_LABELS, BASELINES, make_baseline
 from mjx_toolgym.tasks import (
@@ -373,7 +374,7 @@ class Job:
 def build_parser() -> argparse.ArgumentParser:
     """The CLI's argument parser."""
     parser = one_line_parser(
-        prog=PROG,
+        prog=program_name(PROG),
         description="Evaluate exported SAC policies and the PC / PC+Prior baselines with the "
         "paper's protocol (100 instances per policy seed, 300 per baseline).",
     )
@@ -744,7 +745,7 @@ def write_results(out: Path, rows: Sequence[Mapping[str, Any]], argv: Sequence[s
     """Writes the four `RESULT_FILES` into `out`; returns the Markdown table."""
     out.mkdir(parents=True, exist_ok=True)
     table = markdown_table(rows)
-    command = " ".join([PROG, *map(shlex.quote, argv)])
+    command = " ".join([program_name(PROG), *map(shlex.quote, argv)])
     date = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
     device = f"{platform.machine()}, {os.cpu_count()} CPU cores, {platform.platform()}"
     header = (
@@ -791,7 +792,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         out = _check_out(args.out)
         jobs = plan_jobs(args)
     except (UsageError, ValueError) as err:
-        print(f"{PROG}: error: {err}", file=sys.stderr)
+        print(f"{program_name(PROG)}: error: {err}", file=sys.stderr)
         return 2
     if "mjx" in physics:
         enable_compile_cache()

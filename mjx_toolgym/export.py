@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from mjx_toolgym._cli import package_versions
+from mjx_toolgym._cli import package_versions, program_name
 
 PROG = "python -m mjx_toolgym.export"
 FORMAT = "mjx_toolgym.policy"
@@ -340,7 +340,7 @@ def build_parser():
     from mjx_toolgym._cli import one_line_parser
 
     parser = one_line_parser(
-        prog=PROG,
+        prog=program_name(PROG),
         description="Export the policy of a training run's newest loadable checkpoint to a "
         "numpy-only policy.npz (run by python -m mjx_toolgym.evaluate).",
     )
@@ -360,7 +360,7 @@ def main(argv: list[str] | None = None) -> int:
             check_out_file("--out", args.out)
         print(f"wrote {export_run(args.run_dir, args.out)}")
     except (UsageError, PolicyFileError, ValueError) as err:
-        print(f"{PROG}: error: {err}", file=sys.stderr)
+        print(f"{program_name(PROG)}: error: {err}", file=sys.stderr)
         return 2
     return 0
 

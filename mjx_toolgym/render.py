@@ -51,7 +51,13 @@ from typing import Any
 
 import numpy as np
 
-from mjx_toolgym._cli import UsageError, check_out_dir, check_out_file, one_line_parser
+from mjx_toolgym._cli import (
+    UsageError,
+    check_out_dir,
+    check_out_file,
+    one_line_parser,
+    program_name,
+)
 
 PROG = "python -m mjx_toolgym.render"
 FOLLOW = "follow"
@@ -860,7 +866,7 @@ def failure_gallery(
 def build_parser():
     """The argparse parser of `python -m mjx_toolgym.render`; its errors raise `UsageError`."""
     parser = one_line_parser(
-        prog=PROG,
+        prog=program_name(PROG),
         description="Render episodes (or a gallery of failures) of a policy in classic MuJoCo.",
     )
     source = parser.add_mutually_exclusive_group()
@@ -1034,7 +1040,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 )
             print(f"wrote {path} ({count} frames, {path.stat().st_size / 1024:.0f} KiB)")
     except UsageError as err:
-        print(f"{PROG}: error: {err}", file=sys.stderr)
+        print(f"{program_name(PROG)}: error: {err}", file=sys.stderr)
         return 2
     return 0
 

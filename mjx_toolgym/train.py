@@ -26,6 +26,7 @@ from mjx_toolgym._cli import (
     enable_compile_cache,
     one_line_parser,
     package_versions,
+    program_name,
 )
 from mjx_toolgym.sac.trainer import TrainConfig, make_train_config
 from mjx_toolgym.tasks import CONTACT_BEFORE_OPTION
@@ -90,8 +91,8 @@ def build_parser(defaults: TrainConfig):
 
     docs = _field_docs()
     parser = one_line_parser(
-        hint=f"; see {PROG} --help",
-        prog=PROG,
+        hint=f"; see {program_name(PROG)} --help",
+        prog=program_name(PROG),
         description="Train SAC on a ToolGym task in MJX.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
@@ -669,10 +670,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         config, run_dir, resume, extra = parse_args(argv)
         run(config, run_dir, resume, extra)
     except UsageError as err:
-        print(f"{PROG}: error: {err}", file=sys.stderr)
+        print(f"{program_name(PROG)}: error: {err}", file=sys.stderr)
         return 2
     except RuntimeError as err:
-        print(f"{PROG}: error: {err}", file=sys.stderr)
+        print(f"{program_name(PROG)}: error: {err}", file=sys.stderr)
         return 1
     return 0
 

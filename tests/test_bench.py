@@ -21,9 +21,7 @@ from mjx_toolgym import bench
     ],
 )
 def test_bad_input_exits_2_naming_the_flag(argv, flag, capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        bench.main(argv)
-    assert exit_info.value.code == 2
+    assert bench.main(argv) == 2
     err = capsys.readouterr().err
     assert flag in err and argv[1] in err and err.count("\n") == 1
 
@@ -36,9 +34,7 @@ def test_impl_warp_without_warp_exits_2_with_the_install_line(capsys, tmp_path):
         pytest.skip("warp-lang is installed here")
     except ImportError:
         pass
-    with pytest.raises(SystemExit) as exit_info:
-        bench.main(["--impl", "warp", "--out", str(tmp_path / "out")])
-    assert exit_info.value.code == 2
+    assert bench.main(["--impl", "warp", "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert "--impl warp" in err and "warp-lang==1.18.0" in err and err.count("\n") == 1
     assert not (tmp_path / "out").exists()
@@ -52,9 +48,7 @@ def test_impl_warp_when_mjx_could_not_load_mujoco_warp_exits_2_with_its_probe(
     monkeypatch.setattr(
         bench._quiet_mjx, "WARP_PROBE_MESSAGE", "Failed to import mujoco_warp: version clash"
     )
-    with pytest.raises(SystemExit) as exit_info:
-        bench.main(["--impl", "warp", "--out", str(tmp_path / "out")])
-    assert exit_info.value.code == 2
+    assert bench.main(["--impl", "warp", "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err
     assert "--impl warp: MJX could not load MuJoCo Warp" in err and "version clash" in err
     assert err.count("\n") == 1 and not (tmp_path / "out").exists()
@@ -391,9 +385,7 @@ def test_the_policy_warmup_fills_the_buffer_with_the_policy():
     ],
 )
 def test_a_bad_variant_exits_2_naming_it(variant, capsys, message):
-    with pytest.raises(SystemExit) as exit_info:
-        bench.main(["--train", "--train-variant", variant])
-    assert exit_info.value.code == 2
+    assert bench.main(["--train", "--train-variant", variant]) == 2
     err = capsys.readouterr().err
     assert "--train-variant" in err and message in err
 
@@ -438,8 +430,6 @@ def test_threshold_only_run_skips_throughput_and_stops_on_time(tmp_path, monkeyp
     ],
 )
 def test_bad_train_input_exits_2_naming_the_flag(argv, flag, capsys):
-    with pytest.raises(SystemExit) as exit_info:
-        bench.main(argv)
-    assert exit_info.value.code == 2
+    assert bench.main(argv) == 2
     err = capsys.readouterr().err
     assert flag in err and err.count("\n") == 1

@@ -279,11 +279,35 @@ def test_wheel_installs_and_runs_outside_the_repo(tmp_path):
         helped = subprocess.run(
             [str(script_path), "--help"], cwd=tmp_path, capture_output=True, text=True
         )
-        assert helped.returncode == 0 and "usage:" in helped.stdout, command + helped.stderr
+        # Usage and errors name the command as typed, not `python -m mjx_toolgym.<name>`.
+        usage = f"usage: mjx-toolgym-{command} "
+        assert helped.returncode == 0 and usage in helped.stdout, command + helped.stderr
         refused = subprocess.run(
             [str(script_path), "--no-such-flag"], cwd=tmp_path, capture_output=True, text=True
         )
         assert refused.returncode == 2 and len(refused.stderr.strip().splitlines()) == 1
+        assert refused.stderr.startswith(f"mjx-toolgym-{command}: error: "), refused.stderr
+
+
+@pytest.mark.parametrize("command", CLI_MODULES)
+def test_usage_and_errors_name_the_command_as_typed(command, monkeypatch, capsys):
+    """Through the console script, its name; through `python -m`, the module form."""
+    import importlib
+
+    command_main = importlib.import_module(f"mjx_toolgym.{command}").main
+    for argv0, shown in [
+        (f"/venv/bin/mjx-toolgym-{command}", f"mjx-toolgym-{command}"),
+        (str(REPO / "mjx_toolgym" / f"{command}.py"), f"python -m mjx_toolgym.{command}"),
+    ]:
+        monkeypatch.setattr(sys, "argv", [argv0])
+        assert command_main(["--no-such-flag"]) == 2
+        out, err = capsys.readouterr()
+        assert err.startswith(f"{shown}: error: "), err  # export: "RUN_DIR required" first
+        assert err.count("\n") == 1 and not out
+        with pytest.raises(SystemExit) as exited:
+            command_main(["--help"])
+        assert exited.value.code == 0
+        assert capsys.readouterr().out.startswith(f"usage: {shown} ")
 
 
 def test_every_command_prints_its_versions_on_stdout(capsys):

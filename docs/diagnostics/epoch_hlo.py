@@ -281,7 +281,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--keep-dump", action="store_true", help="keep XLA's dump folder")
     own, rest = parser.parse_known_args(argv)
     jax.config.update("jax_enable_compilation_cache", False)
-    args = bench.parse_args(["--train", *rest])
+    try:
+        args = bench.parse_args(["--train", *rest])
+    except bench.UsageError as err:  # bench's own flags, checked as bench checks them
+        parser.error(str(err))
     settings = bench.train_settings(args)
     device = jax.devices()[0]
     record: dict[str, Any] = {

@@ -250,7 +250,10 @@ def main(argv: list[str] | None = None) -> None:
             row.pop("sample_device_events")
         (own.out / "reread.json").write_text(json.dumps(summary, indent=2) + "\n")
         return
-    args = bench.parse_args(["--train", *rest])
+    try:
+        args = bench.parse_args(["--train", *rest])
+    except bench.UsageError as err:  # bench's own flags, checked as bench checks them
+        parser.error(str(err))
     settings = bench.train_settings(args)
     own.out.mkdir(parents=True, exist_ok=True)
     device = jax.devices()[0]
