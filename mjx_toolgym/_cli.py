@@ -47,6 +47,16 @@ def program_name(module_prog: str) -> str:
     return script if script.startswith(CONSOLE_SCRIPT_PREFIX) else module_prog
 
 
+def print_error(module_prog: str, err: BaseException | str) -> None:
+    """Writes a command's one error line to stderr, naming it as typed (`program_name`).
+
+    Args:
+      module_prog: the command's `python -m` form, as for `program_name`.
+      err: what went wrong, with the flag, the value and the fix.
+    """
+    print(f"{program_name(module_prog)}: error: {err}", file=sys.stderr)
+
+
 class _VersionAction(argparse.Action):
     """`--version`: the project's version and its engine's, looked up only when asked."""
 

@@ -87,6 +87,7 @@ from mjx_toolgym._cli import (
     keep_earlier_files,
     one_line_parser,
     package_versions,
+    print_error,
     program_name,
 )
 from mjx_toolgym.classic import make_classic_env
@@ -1177,7 +1178,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parse_args(argv)
         _check_impl(args.impl)
     except UsageError as err:
-        print(f"{program_name(PROG)}: error: {err}", file=sys.stderr)
+        print_error(PROG, err)
         return 2
     cache_dir = enable_compile_cache()
     env = make_env(args.tool)

@@ -60,6 +60,7 @@ from mjx_toolgym._cli import (
     keep_earlier_files,
     one_line_parser,
     package_versions,
+    print_error,
     program_name,
 )
 from mjx_toolgym.baselines import BASELINE_LABELS, BASELINES, make_baseline
@@ -792,7 +793,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         out = _check_out(args.out)
         jobs = plan_jobs(args)
     except (UsageError, ValueError) as err:
-        print(f"{program_name(PROG)}: error: {err}", file=sys.stderr)
+        print_error(PROG, err)
         return 2
     if "mjx" in physics:
         enable_compile_cache()

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from mjx_toolgym._cli import package_versions, program_name
+from mjx_toolgym._cli import package_versions, print_error, program_name
 
 PROG = "python -m mjx_toolgym.export"
 FORMAT = "mjx_toolgym.policy"
@@ -360,7 +360,7 @@ def main(argv: list[str] | None = None) -> int:
             check_out_file("--out", args.out)
         print(f"wrote {export_run(args.run_dir, args.out)}")
     except (UsageError, PolicyFileError, ValueError) as err:
-        print(f"{program_name(PROG)}: error: {err}", file=sys.stderr)
+        print_error(PROG, err)
         return 2
     return 0
 

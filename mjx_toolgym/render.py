@@ -56,6 +56,7 @@ from mjx_toolgym._cli import (
     check_out_dir,
     check_out_file,
     one_line_parser,
+    print_error,
     program_name,
 )
 
@@ -1040,7 +1041,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 )
             print(f"wrote {path} ({count} frames, {path.stat().st_size / 1024:.0f} KiB)")
     except UsageError as err:
-        print(f"{program_name(PROG)}: error: {err}", file=sys.stderr)
+        print_error(PROG, err)
         return 2
     return 0
 

@@ -26,6 +26,7 @@ from mjx_toolgym._cli import (
     enable_compile_cache,
     one_line_parser,
     package_versions,
+    print_error,
     program_name,
 )
 from mjx_toolgym.sac.trainer import TrainConfig, make_train_config
@@ -90,9 +91,10 @@ def build_parser(defaults: TrainConfig):
     import argparse
 
     docs = _field_docs()
+    prog = program_name(PROG)
     parser = one_line_parser(
-        hint=f"; see {program_name(PROG)} --help",
-        prog=program_name(PROG),
+        hint=f"; see {prog} --help",
+        prog=prog,
         description="Train SAC on a ToolGym task in MJX.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
@@ -670,10 +672,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         config, run_dir, resume, extra = parse_args(argv)
         run(config, run_dir, resume, extra)
     except UsageError as err:
-        print(f"{program_name(PROG)}: error: {err}", file=sys.stderr)
+        print_error(PROG, err)
         return 2
     except RuntimeError as err:
-        print(f"{program_name(PROG)}: error: {err}", file=sys.stderr)
+        print_error(PROG, err)
         return 1
     return 0
 

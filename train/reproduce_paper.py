@@ -36,6 +36,7 @@ from mjx_toolgym._cli import (
     enable_compile_cache,
     keep_earlier_files,
     one_line_parser,
+    print_error,
 )
 from mjx_toolgym.evaluate import PHYSICS
 from mjx_toolgym.export import export_policy, load_policy
@@ -462,7 +463,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return run(build_parser().parse_args(argv))
     except UsageError as err:
-        print(f"{PROG}: error: {err}", file=sys.stderr)
+        print_error(PROG, err)
         return 2
 
 
