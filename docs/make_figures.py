@@ -2,8 +2,8 @@
 
     python docs/make_figures.py
 
-- img/throughput.png: env steps/s against num_envs (results/gpu/bench/*.json and
-  results/cpu/bench_cpu_2core.json)
+- img/throughput.png: env steps/s against num_envs (results/gpu/bench/*.json, the Warp
+  backend's results/gpu/session35/call*_warp/ and results/cpu/bench_cpu_2core.json)
 - img/gpu_curve_normal_wrench.png: the H100 run's return and held-out success
 - img/cpu_curve_normal_wrench.png: the 400k-step CPU run's return and held-out success
 - img/fig5_pipe_wrench.png: the paper's Fig. 5 from the soft-contact H100 grid
@@ -19,7 +19,8 @@
   results/gpu/grid_soft_session9/)
 - img/time_to_success.png: held-out success against wall time and env steps, the project's
   SAC and brax's SAC at matched settings, both H100 calls of the tenth session
-  (results/gpu/bench_train_session10/call*_time_to_threshold/)
+  (results/gpu/bench_train_session10/call*_time_to_threshold/); img/time_to_success_session35.png
+  the same from the thirty-fifth session's two H100 calls (results/gpu/session35/)
 """
 
 from __future__ import annotations
@@ -162,8 +163,18 @@ def throughput(out: Path) -> None:
     )
     cpu_record = json.loads((RESULTS / "cpu" / "bench_cpu_2core.json").read_text())
     cpu = sorted(cpu_record["mjx"], key=lambda r: r["num_envs"])
+    # The Warp backend's H100 sweep (thirty-fifth session): two calls, 2048/8192 and 4096/16384.
+    warp_files = sorted((RESULTS / "gpu" / "session35").glob("call*_warp/bench_*_warp.json"))
+    warp = sorted(
+        (row for f in warp_files for row in json.loads(f.read_text())["mjx"]),
+        key=lambda r: r["num_envs"],
+    )
     fig, ax = plt.subplots(figsize=(6, 4))
-    for rows, label, marker in ((gpu, "H100", "o"), (cpu, "2-core CPU", "s")):
+    for rows, label, marker in (
+        (gpu, "H100", "o"),
+        (warp, "H100, Warp", "^"),
+        (cpu, "2-core CPU", "s"),
+    ):
         n = [r["num_envs"] for r in rows]
         ax.plot(
             n, [r["env"]["env_steps_per_s"] for r in rows], marker + "-", label=f"MJX env, {label}"
@@ -191,16 +202,19 @@ def throughput(out: Path) -> None:
     ax.set_ylabel("env steps / s (5 physics steps each)")
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=6.5)
-    ax.set_title("normal wrench, random actions, auto-reset on; 2026-12-13", fontsize=8)
+    ax.set_title(
+        "normal wrench, random actions, auto-reset on; 2026-12-13 (Warp: 2026-12-21)", fontsize=8
+    )
     fig.tight_layout()
     fig.savefig(out, dpi=90)
     plt.close(fig)
 
 
 TIME_TO_THRESHOLD = RESULTS / "gpu" / "bench_train_session10"
+TIME_TO_THRESHOLD_SESSION35 = RESULTS / "gpu" / "session35"
 
 
-def time_to_success(out: Path, folder: Path) -> None:
+def time_to_success(out: Path, folder: Path, title: str) -> None:
     """Held-out success of both trainers against wall time (left) and env steps (right)."""
     calls = sorted(folder.glob("call*_time_to_threshold/bench_*.json"))
     fig, ax = plt.subplots(1, 2, figsize=(8, 3))
@@ -224,9 +238,7 @@ def time_to_success(out: Path, folder: Path) -> None:
         a.grid(alpha=0.3)
     ax[0].legend(fontsize=6.5)
     fig.suptitle(
-        "normal wrench, 2048 envs, batch 2048, 32 grad steps per env step; one H100, "
-        "2026-12-16 (call 1 cold compile cache, call 2 warm)",
-        fontsize=8,
+        f"normal wrench, 2048 envs, batch 2048, 32 grad steps per env step; {title}", fontsize=8
     )
     fig.tight_layout()
     fig.savefig(out, dpi=90)
@@ -235,7 +247,16 @@ def time_to_success(out: Path, folder: Path) -> None:
 
 def main() -> None:
     throughput(IMG / "throughput.png")
-    time_to_success(IMG / "time_to_success.png", TIME_TO_THRESHOLD)
+    time_to_success(
+        IMG / "time_to_success.png",
+        TIME_TO_THRESHOLD,
+        "one H100, 2026-12-16 (call 1 cold compile cache, call 2 warm)",
+    )
+    time_to_success(
+        IMG / "time_to_success_session35.png",
+        TIME_TO_THRESHOLD_SESSION35,
+        "H100, 2026-12-21 (call 6 after other calls, call 7 fresh)",
+    )
     fig5("pipe_wrench", IMG / "fig5_pipe_wrench.png", GRID, "one H100, 2026-12-14, soft contact")
     fig5(
         "pipe_wrench",
