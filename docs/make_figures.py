@@ -26,6 +26,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from pathlib import Path
 
 import matplotlib
@@ -154,21 +155,19 @@ def grid_success(
     plt.close(fig)
 
 
+def _bench_rows(files: Iterable[Path]) -> list[dict]:
+    """The MJX rows of several bench JSON files, one list ordered by num_envs."""
+    rows = (row for f in files for row in json.loads(f.read_text())["mjx"])
+    return sorted(rows, key=lambda r: r["num_envs"])
+
+
 def throughput(out: Path) -> None:
     """Env steps/s against num_envs, log-log, with the classic MuJoCo rates as lines."""
     gpu_files = sorted((RESULTS / "gpu" / "bench").glob("*.json"))
-    gpu = sorted(
-        (row for f in gpu_files for row in json.loads(f.read_text())["mjx"]),
-        key=lambda r: r["num_envs"],
-    )
-    cpu_record = json.loads((RESULTS / "cpu" / "bench_cpu_2core.json").read_text())
-    cpu = sorted(cpu_record["mjx"], key=lambda r: r["num_envs"])
+    gpu = _bench_rows(gpu_files)
+    cpu = _bench_rows([RESULTS / "cpu" / "bench_cpu_2core.json"])
     # The Warp backend's H100 sweep (thirty-fifth session): two calls, 2048/8192 and 4096/16384.
-    warp_files = sorted((RESULTS / "gpu" / "session35").glob("call*_warp/bench_*_warp.json"))
-    warp = sorted(
-        (row for f in warp_files for row in json.loads(f.read_text())["mjx"]),
-        key=lambda r: r["num_envs"],
-    )
+    warp = _bench_rows((RESULTS / "gpu" / "session35").glob("call*_warp/bench_*_warp.json"))
     fig, ax = plt.subplots(figsize=(6, 4))
     for rows, label, marker in (
         (gpu, "H100", "o"),
