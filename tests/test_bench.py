@@ -20,7 +20,10 @@ from mjx_toolgym.env import make_env
 from mjx_toolgym.sac import trainer as sac_trainer
 from mjx_toolgym.training import make_envs
 
-ENV_ARGV = ["--num-envs", "2", "--steps", "3", "--classic-steps", "50", "--repeats", "1"]
+ENV_ARGV = [
+    *("--num-envs", "2", "--steps", "3", "--classic-steps", "50", "--repeats", "1"),
+    *("--bare-c-steps", "20", "--bare-c-threads", "1"),
+]
 # The same settings as tests/test_brax_peer.py's brax run (whose episode length and buffer
 # are the project's defaults): 4 envs, a prefill of 8 transitions, epochs of 20 steps; the
 # slow tests below share their compiles through the persistent cache (conftest).
@@ -115,6 +118,7 @@ def test_small_run_writes_the_table(small_run):
     assert "| project SAC |" in table and "| brax SAC |" in table
     assert "(2 timed), seed 0, project warm-up uniform" in table
     assert "| MJX env (auto-reset) | 2 |" in table
+    assert "| bare C MuJoCo (mujoco.rollout), 1 thread | 1 |" in table
     assert "partial" not in table
 
 
@@ -243,7 +247,7 @@ def test_help_shows_every_default_and_the_comma_lists(capsys):
     # option's entry starts on a line of its own, indented two spaces.
     blocks = re.split(r"\n  (?=-)", out.split("options:", 1)[1])[1:]
     entries = {block.split()[0]: block for block in blocks}
-    assert len(entries) == 28, sorted(entries)  # --help, --version and every flag
+    assert len(entries) == 30, sorted(entries)  # --help, --version and every flag
     for name, entry in entries.items():
         if name not in ("-h,", "--version", "--train", "--train-skip-throughput"):
             assert "(default: " in " ".join(entry.split()), name

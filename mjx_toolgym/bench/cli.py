@@ -4,9 +4,11 @@
 
 Writes `bench_<tool>_<impl>.json` and `.md` to `--out` after every measured part (`report`),
 so a run stopped by a time limit keeps what it measured, and prints the Markdown table at
-the end. With `--train`, also the training throughput of the project's SAC and of brax's
-SAC on the same env, side by side in this process (`training`, `comparison`); `--train-seed
-80,129,390` times both trainers afresh at each seed and pools their timed epochs.
+the end. Beside the classic twin, bare C MuJoCo on the task's model (`bare_c`: `mujoco.rollout`
+with one thread per host core unless `--bare-c-threads`; `--bare-c-steps 0` skips it). With
+`--train`, also the training throughput of the project's SAC and of brax's SAC on the same
+env, side by side in this process (`training`, `comparison`); `--train-seed 80,129,390`
+times both trainers afresh at each seed and pools their timed epochs.
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ from mjx_toolgym._cli import (
     program_name,
 )
 from mjx_toolgym.bench import _flag_types as types
-from mjx_toolgym.bench import comparison, env_throughput, report
+from mjx_toolgym.bench import bare_c, comparison, env_throughput, report
 from mjx_toolgym.config import TrainConfig
 from mjx_toolgym.env import make_env
 from mjx_toolgym.sac.trainer import UPDATE_ORDERS
@@ -42,6 +44,20 @@ PROG = "python -m mjx_toolgym.bench"
 DESCRIPTION = (
     "Throughput of the MJX env against the bare MJX physics and classic MuJoCo, in one run."
 )
+
+
+def _thread_count(text: str) -> int:
+    """`--bare-c-threads`: 0 (one per host core) or a positive thread count."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(
+            f"invalid value {text!r}: give 0 (one thread per host core) or a thread count, "
+            "e.g. --bare-c-threads 16"
+        )
+    return value
 
 
 class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -88,6 +104,19 @@ def _add_env_options(parser: argparse.ArgumentParser) -> None:
         type=types.non_negative_int,
         default=0,
         help="0 skips the multi-process run",
+    )
+    parser.add_argument(
+        "--bare-c-steps",
+        type=types.non_negative_int,
+        default=2000,
+        help="bare C MuJoCo (mujoco.rollout) env steps per thread, in rollouts of at most an "
+        "episode (rounded up to whole rollouts); 0 skips it",
+    )
+    parser.add_argument(
+        "--bare-c-threads",
+        type=_thread_count,
+        default=0,
+        help="bare C MuJoCo's threads, one MjData each; 0: one per host core (os.cpu_count())",
     )
     parser.add_argument(
         "--out",
@@ -307,6 +336,11 @@ def measure(args: argparse.Namespace, argv: Sequence[str], cache_dir: str) -> It
         args.classic_procs,
     ):
         result = {**result, **parts}
+        yield result
+    if args.bare_c_steps:
+        row = bare_c.bench_bare_c(args.tool, args.bare_c_steps, args.bare_c_threads, args.repeats)
+        result = {**result, "bare_c": row}
+        result = {**result, "mjx_over_bare_c": report.mjx_over_bare_c(result)}
         yield result
     if args.train:
         for section in comparison.bench_train(args.tool, args):

@@ -58,6 +58,47 @@ def _fmt_s(value: float | None) -> str:
     return "" if value is None or value != value else f"{value:.1f}"
 
 
+def mjx_over_bare_c(result: dict[str, Any]) -> dict[str, Any] | None:
+    """The best MJX env row's env steps/s over the bare C MuJoCo row's (None without both).
+
+    Returns:
+      `num_envs` of the best MJX env row, its `mjx_env_steps_per_s`, the
+      `bare_c_env_steps_per_s`, the bare C `threads` and the `ratio`.
+    """
+    if not result.get("mjx") or "bare_c" not in result:
+        return None
+    best = max(result["mjx"], key=lambda row: row["env"]["env_steps_per_s"])
+    mjx_rate, bare_c = best["env"]["env_steps_per_s"], result["bare_c"]
+    return {
+        "num_envs": best["num_envs"],
+        "mjx_env_steps_per_s": mjx_rate,
+        "bare_c_env_steps_per_s": bare_c["env_steps_per_s"],
+        "threads": bare_c["threads"],
+        "ratio": mjx_rate / bare_c["env_steps_per_s"],
+    }
+
+
+def _bare_c_lines(result: dict[str, Any]) -> tuple[list[str], list[str]]:
+    """The bare C MuJoCo row, and the ratio line under the table (both [] if not run)."""
+    run = result.get("bare_c")
+    if run is None:
+        return [], []
+    threads = f"{run['threads']} thread{'' if run['threads'] == 1 else 's'}"
+    row = (
+        f"| bare C MuJoCo (mujoco.rollout), {threads} | {run['threads']} | | "
+        f"{_fmt(run['env_steps_per_s'])} | {_fmt(run['physics_steps_per_s'])} | |"
+    )
+    ratio = mjx_over_bare_c(result)
+    if ratio is None:
+        return [row], []
+    note = (
+        f"Best MJX env row over bare C MuJoCo: **{ratio['ratio']:.2f}x** "
+        f"({ratio['num_envs']} envs, {_fmt(ratio['mjx_env_steps_per_s'])} against "
+        f"{_fmt(ratio['bare_c_env_steps_per_s'])} env steps/s on {threads})"
+    )
+    return [row], ["", note]
+
+
 def markdown_table(result: dict[str, Any]) -> str:
     """The results as a Markdown table, with a heading line naming the setup."""
     dev = result["device"]
@@ -86,6 +127,8 @@ def markdown_table(result: dict[str, Any]) -> str:
             f"| classic MuJoCo, {run['procs']} proc | {run['procs']} | | "
             f"{_fmt(run['env_steps_per_s'])} | {_fmt(run['physics_steps_per_s'])} | |"
         )
+    bare_c_row, bare_c_note = _bare_c_lines(result)
+    lines += bare_c_row + bare_c_note
     if "train" in result:
         lines += ["", *train_table(result["train"])]
     return "\n".join(lines) + "\n"
