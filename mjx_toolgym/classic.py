@@ -2,10 +2,18 @@
 
 Same MJCF, same options, and the same observation, reward, noise and success code
 (`mjx_toolgym.obs`) as the MJX env; only the stepping is C MuJoCo's.
+
+`render_mode="human"` shows the env in MuJoCo's interactive viewer (`launch_viewer`, which
+`python -m mjx_toolgym.play` opens too); `render_mode="rgb_array"` renders offscreen.
 """
 
 from __future__ import annotations
 
+import os
+import sys
+import threading
+import time
+import weakref
 from typing import Any
 
 import gymnasium as gym
@@ -30,6 +38,75 @@ _BAD_STATE_WARNINGS = (
 )
 
 
+class ViewerUnavailable(RuntimeError):
+    """MuJoCo's interactive viewer cannot open here (no display); the message says why."""
+
+
+# The threads each open viewer runs on, joined when it closes (`close_viewer`).
+_VIEWER_THREADS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _display_problem() -> str | None:
+    """Why GLFW cannot open a window here (None if it can): no display, or one not reachable."""
+    if sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    ):
+        return "no display (DISPLAY is unset)"
+    try:
+        import glfw
+    except ImportError as err:
+        return f"GLFW is not available ({err})"
+    reporting, glfw.ERROR_REPORTING = glfw.ERROR_REPORTING, "ignore"
+    try:
+        if glfw.init():
+            return None
+        _, description = glfw.get_error()
+    finally:
+        glfw.ERROR_REPORTING = reporting
+    return (description or b"GLFW could not start").decode(errors="replace")
+
+
+def launch_viewer(model: mujoco.MjModel, data: mujoco.MjData, key_callback=None):
+    """Opens MuJoCo's passive viewer on `model` and `data`; its UI panels start hidden.
+
+    Args:
+      model, data: what the viewer shows; `handle.sync()` draws `data`'s current state.
+      key_callback: called with the GLFW key code of every key press, on the viewer's thread.
+
+    Returns:
+      The `mujoco.viewer.Handle`; close it with `close_viewer`.
+
+    Raises:
+      ViewerUnavailable: no display to open a window on, or the viewer refused to start.
+    """
+    problem = _display_problem()
+    if problem is not None:
+        raise ViewerUnavailable(f"cannot open MuJoCo's viewer: {problem}")
+    import mujoco.viewer
+
+    before = set(threading.enumerate())
+    try:
+        handle = mujoco.viewer.launch_passive(
+            model, data, key_callback=key_callback, show_left_ui=False, show_right_ui=False
+        )
+    except RuntimeError as err:  # macOS outside mjpython
+        raise ViewerUnavailable(f"cannot open MuJoCo's viewer: {err}") from err
+    _VIEWER_THREADS[handle] = set(threading.enumerate()) - before
+    return handle
+
+
+def close_viewer(handle: Any, timeout: float = 5.0) -> None:
+    """Closes a viewer from `launch_viewer` and waits for its window to be gone.
+
+    Waiting matters: a process that exits while the viewer's thread still holds its GL
+    context can crash on the way out.
+    """
+    handle.close()
+    for thread in _VIEWER_THREADS.pop(handle, ()):
+        if thread is not threading.current_thread():
+            thread.join(timeout)
+
+
 class ClassicToolEnv(gym.Env):
     """One ToolGym task in C MuJoCo with Gymnasium's API.
 
@@ -39,7 +116,7 @@ class ClassicToolEnv(gym.Env):
     `ToolEnv.sample_episode` returns), which is how MJX and C rollouts are compared.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 50}
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 50}
 
     def __init__(
         self,
@@ -50,8 +127,8 @@ class ClassicToolEnv(gym.Env):
     ):
         if render_mode not in (None, *self.metadata["render_modes"]):
             raise ValueError(
-                f"render_mode={render_mode!r}: this env renders only offscreen; use "
-                "render_mode='rgb_array' (render() returns the frame) or None"
+                f"render_mode={render_mode!r}: use render_mode='human' (MuJoCo's viewer), "
+                "'rgb_array' (render() returns the frame) or None"
             )
         self.tool = tool
         self.tool_spec = tool_spec(tool)
@@ -65,6 +142,8 @@ class ClassicToolEnv(gym.Env):
         self.obs_layout = dict(obs_lib.OBS_LAYOUT)
         self.render_mode = render_mode
         self._renderer = None
+        self._viewer = None
+        self._last_frame = 0.0
         self.observation_space = gym.spaces.Box(
             -np.inf, np.inf, (obs_lib.OBSERVATION_SIZE,), np.float64
         )
@@ -143,6 +222,8 @@ class ClassicToolEnv(gym.Env):
         self.data.mocap_quat[0] = obs_lib.screw_quat(np, episode["screw_yaw"])
         mujoco.mj_forward(self.model, self.data)
         observation, _, info = self._observe()
+        if self.render_mode == "human":
+            self.render()
         return observation, info
 
     def _take_bad_state_warnings(self) -> list[int]:
@@ -195,7 +276,14 @@ class ClassicToolEnv(gym.Env):
         truncated = (self._episode_step >= self.config.episode_length or not finite) and (
             not terminated
         )
+        if self.render_mode == "human":
+            self.render()
         return observation, reward, terminated, truncated, info
+
+    @property
+    def viewer(self):
+        """`render_mode="human"`'s MuJoCo viewer (`launch_viewer`); None until it opens."""
+        return self._viewer
 
     @property
     def episode(self) -> dict[str, np.ndarray] | None:
@@ -203,17 +291,40 @@ class ClassicToolEnv(gym.Env):
         return self._episode
 
     def render(self, camera: str = "overview", width: int = 480, height: int = 360):
-        """An RGB frame (height, width, 3) of the current state, rendered offscreen."""
+        """An RGB frame (height, width, 3) of the current state, rendered offscreen.
+
+        In `render_mode="human"` it shows the state in MuJoCo's viewer instead (opened on the
+        first call, as `reset` and `step` make it) at `render_fps` at most, and returns None;
+        `camera`, `width` and `height` apply offscreen only.
+
+        Raises:
+          ViewerUnavailable: human mode on a machine with no display.
+        """
+        if self.render_mode == "human":
+            return self._render_human()
         renderer = self._renderer
         if renderer is None or (renderer.width, renderer.height) != (width, height):
             self._renderer = mujoco.Renderer(self.model, height=height, width=width)
         self._renderer.update_scene(self.data, camera=camera)
         return self._renderer.render()
 
+    def _render_human(self) -> None:
+        """Syncs the viewer with the state, paced to `render_fps` as Gymnasium's envs are."""
+        if self._viewer is None:
+            self._viewer = launch_viewer(self.model, self.data)
+        pause = 1.0 / self.metadata["render_fps"] - (time.perf_counter() - self._last_frame)
+        if pause > 0:
+            time.sleep(pause)
+        self._viewer.sync()
+        self._last_frame = time.perf_counter()
+
     def close(self):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+        if self._viewer is not None:
+            close_viewer(self._viewer)
+            self._viewer = None
 
 
 def make_classic_env(

@@ -1,11 +1,14 @@
-"""The classic MuJoCo twin: Gymnasium's checker, the expert's success, penetration."""
+"""The classic MuJoCo twin: Gymnasium's checker, the expert's success, penetration, and its
+render modes (human: MuJoCo's viewer, on a virtual display)."""
 
 import math
+import time
 
 import mujoco
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from test_play import virtual_display  # noqa: F401  (the Xvfb display fixture)
 
 import mjx_toolgym
 from mjx_toolgym.expert import expert_policy
@@ -146,8 +149,8 @@ def test_each_tool_is_made_through_gymnasiums_registry():
     vector.close()
     with pytest.raises(ValueError, match="unknown task option 'anchr'"):
         gymnasium.make("mjx_toolgym/NormalWrench-v0", anchr=False)
-    with pytest.raises(ValueError, match="render_mode='human'.*'rgb_array'"):
-        gymnasium.make("mjx_toolgym/NormalWrench-v0", render_mode="human")
+    with pytest.raises(ValueError, match="render_mode='ansi'.*'human'.*'rgb_array'"):
+        gymnasium.make("mjx_toolgym/NormalWrench-v0", render_mode="ansi")
 
 
 def test_render_follows_a_change_of_frame_size():
@@ -155,4 +158,34 @@ def test_render_follows_a_change_of_frame_size():
     env.reset(seed=0)
     assert env.render(width=64, height=48).shape == (48, 64, 3)
     assert env.render(width=64, height=32).shape == (32, 64, 3)  # same width, new height
+    env.close()
+
+
+def test_human_mode_shows_the_env_in_mujocos_viewer(virtual_display):  # noqa: F811
+    import gymnasium
+
+    steps = 5
+    env = gymnasium.make("mjx_toolgym/NormalWrench-v0", render_mode="human", episode_length=steps)
+    plain = mjx_toolgym.make_classic_env("normal_wrench", episode_length=steps)
+    observation, _ = env.reset(seed=0)  # opens the viewer
+    viewer = env.unwrapped.viewer
+    assert viewer.is_running() and viewer.d is env.unwrapped.data
+    np.testing.assert_array_equal(observation, plain.reset(seed=0)[0])
+    start = time.perf_counter()
+    for _ in range(steps):
+        action = np.full(4, 0.5, np.float32)
+        observation, *_ = env.step(action)  # synced every step, at render_fps at most
+        np.testing.assert_array_equal(observation, plain.step(action)[0])  # same physics
+    assert time.perf_counter() - start >= (steps - 1) / env.metadata["render_fps"]
+    assert env.render() is None
+    env.close()
+    assert not viewer.is_running() and env.unwrapped.viewer is None
+
+
+def test_human_mode_without_a_display_says_so(monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    env = mjx_toolgym.make_classic_env("normal_wrench", render_mode="human")
+    with pytest.raises(mjx_toolgym.classic.ViewerUnavailable, match="DISPLAY is unset"):
+        env.reset(seed=0)
     env.close()
