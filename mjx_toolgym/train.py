@@ -276,8 +276,8 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
 
     from mjx_toolgym.sac import checkpoint, loop, parallel
     from mjx_toolgym.sac.logger import MetricsLogger
-    from mjx_toolgym.sac.trainer import eval_keys, jit_epoch
-    from mjx_toolgym.training import make_train_fns
+    from mjx_toolgym.sac.trainer import eval_keys
+    from mjx_toolgym.training import jit_train_fns
 
     enable_compile_cache()
     runs.check_run_dir(run_dir, config, resume)
@@ -291,18 +291,16 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
         raise UsageError(str(err)) from err
     device = jax.devices()[0]
     device_name = f"{device.platform} ({device.device_kind})"
-    fns = make_train_fns(config, mesh)
-    check_memory(config, fns, device, mesh.size)
-    shardings = parallel.state_shardings(jax.eval_shape(fns.init, jax.random.PRNGKey(0)), mesh)
-    epoch_fn = jit_epoch(fns, config, shardings)
-    evaluate_fn = jax.jit(fns.evaluate)
+    programs = jit_train_fns(config, mesh)
+    check_memory(config, programs.fns, device, mesh.size)
+    shardings, epoch_fn, evaluate_fn = programs.shardings, programs.epoch, programs.evaluate
     held_out = eval_keys(config.eval_episodes)
     # A new run's folder is made only once every check before the build has passed.
     manager = resumed_manager or checkpoint.CheckpointManager(runs.checkpoints_dir(run_dir))
 
     print("compiling the training step with XLA (a minute or two on a CPU)...", flush=True)
     start_time = time.perf_counter()
-    state = jax.jit(fns.init, out_shardings=shardings)(jax.random.PRNGKey(config.seed))
+    state = programs.init(jax.random.PRNGKey(config.seed))
     start_epoch = 0
     if resume:
         state, start_epoch = _restore(manager, state, config, shardings)

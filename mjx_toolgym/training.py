@@ -6,13 +6,14 @@ one place that turns a run's settings into the MJX envs it trains and is evaluat
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
 import jax
 
 from mjx_toolgym.config import TrainConfig
 from mjx_toolgym.env import make_env
-from mjx_toolgym.sac import trainer
+from mjx_toolgym.sac import parallel, trainer
 from mjx_toolgym.tasks import task_overrides
 
 
@@ -42,6 +43,41 @@ def make_train_fns(config: TrainConfig, mesh: Any = None) -> trainer.TrainFns:
     """`sac.trainer.make_train_fns` on the envs of `config` (`make_envs`)."""
     env, eval_env = make_envs(config)
     return trainer.make_train_fns(config, env, eval_env, mesh)
+
+
+class JittedTrainFns(NamedTuple):
+    """A run's jitted programs, built as `python -m mjx_toolgym.train` builds them.
+
+    Attributes:
+      fns: the un-jitted `TrainFns` (`make_train_fns`).
+      shardings: the train state's shardings on the mesh.
+      init: `init(key) -> state`, its output placed on `shardings`.
+      epoch: `epoch(state) -> (state, metrics)`, the state donated (`trainer.jit_epoch`).
+      evaluate: `evaluate(state, keys) -> metrics`.
+    """
+
+    fns: trainer.TrainFns
+    shardings: Any
+    init: Callable
+    epoch: Callable
+    evaluate: Callable
+
+
+def jit_train_fns(config: TrainConfig, mesh: Any) -> JittedTrainFns:
+    """The jitted programs of a run of `config` on `mesh` (`sac.parallel.make_mesh`).
+
+    Every runner that wants the CLI's programs takes them from here, so that equal settings
+    give equal XLA programs, which JAX's persistent cache then compiles once.
+    """
+    fns = make_train_fns(config, mesh)
+    shardings = parallel.state_shardings(jax.eval_shape(fns.init, jax.random.PRNGKey(0)), mesh)
+    return JittedTrainFns(
+        fns=fns,
+        shardings=shardings,
+        init=jax.jit(fns.init, out_shardings=shardings),
+        epoch=trainer.jit_epoch(fns, config, shardings),
+        evaluate=jax.jit(fns.evaluate),
+    )
 
 
 def train(key: jax.Array, config: TrainConfig) -> tuple[trainer.TrainState, dict[str, Any]]:

@@ -17,12 +17,14 @@ import pytest
 os.environ.setdefault("MUJOCO_GL", "egl")
 # Compiling XLA programs is most of the suite's time on a CPU, and the tests run each
 # program a few times: XLA's backend optimisations cost more than they save here (the tiny
-# training epoch compiles in about 40% of the time, and runs as fast). Set before jax starts,
-# and inherited by the suite's subprocesses, so every run in a test compiles alike.
-if "--xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (
-        os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
-    ).strip()
+# training epoch compiles in about 40% of the time, and runs as fast), and its CPU fusion
+# emitters take about twice as long to compile an MJX step as the loop emitters, which run
+# it as fast (the same results). Set before jax starts, and inherited by the suite's
+# subprocesses, so every run in a test compiles alike.
+TEST_XLA_FLAGS = ("--xla_backend_optimization_level=0", "--xla_cpu_use_fusion_emitters=false")
+for _flag in TEST_XLA_FLAGS:
+    if _flag.split("=")[0] not in os.environ.get("XLA_FLAGS", ""):
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + _flag).strip()
 
 import jax  # noqa: E402
 
@@ -81,3 +83,36 @@ def mjx_env():
         return built[key]
 
     return get
+
+
+GROUPS = {
+    "training": ("test_train", "test_reliability", "test_export", "test_loop"),
+    "bare_normal_wrench": ("test_parity", "test_env"),
+}
+"""Test files that one pytest-xdist worker runs together, in this order, because they share
+compiled programs: the tiny run's (`tiny_train`, whose CLI runs load them from the
+persistent cache only once that worker has compiled them), and the bare open-end wrench's
+reset and step at `PARITY_BATCH` (`mjx_env`). Every other file is a group of its own."""
+
+FIRST = ("training", "bare_normal_wrench", "test_bench", "test_evaluate", "test_moving_grasp")
+"""The groups handed out first: the longest, so that no worker is left with one of them
+while the other has finished."""
+
+
+def _group(item: pytest.Item) -> str:
+    module = item.path.stem
+    return next((name for name, files in GROUPS.items() if module in files), module)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Puts every test in its xdist group (`--dist loadgroup`), the longest groups first."""
+    for item in items:
+        item.add_marker(pytest.mark.xdist_group(name=_group(item)))
+
+    def rank(item: pytest.Item) -> tuple[int, int]:
+        group = _group(item)
+        files = GROUPS.get(group, ())
+        order = files.index(item.path.stem) if item.path.stem in files else 0
+        return (FIRST.index(group) if group in FIRST else len(FIRST), order)
+
+    items.sort(key=rank)  # stable: a file's tests keep their order

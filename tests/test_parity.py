@@ -17,7 +17,9 @@ the CPU) and carry a margin:
   compares outcomes: the same biased expert, closed loop on both physics, fails on both.
 
 Each tool's 112 episodes run as one batch (100 of the expert, 6 of free motion, 6 jammed), so
-its jitted reset and step (the shared `mjx_env` fixture's) compile once per run.
+its jitted reset and step (the shared `mjx_env` fixture's) compile once per run. Each tool's
+pair of programs takes about a minute to compile on a CPU core, so the main suite checks the
+open-end wrench and the tests marked slow the other three.
 """
 
 import math
@@ -102,7 +104,16 @@ def rollouts(request, mjx_env) -> dict[str, Rollout]:
         return dict(zip(tools, pool.map(_roll_out, envs.values()), strict=True))
 
 
-@pytest.fixture(params=mjx_toolgym.TOOLS)
+MAIN_SUITE_TOOL = "normal_wrench"
+"""The tool whose parity the main suite checks; the others' compile is the slow tests'."""
+
+
+@pytest.fixture(
+    params=[
+        tool if tool == MAIN_SUITE_TOOL else pytest.param(tool, marks=pytest.mark.slow)
+        for tool in mjx_toolgym.TOOLS
+    ]
+)
 def expert_rollout(request, rollouts, mjx_env):
     """(tool, its bare env, its rollout)."""
     tool = request.param

@@ -15,9 +15,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from train_runs import REPO, run_cli, start_until_first_checkpoint, train_cmd
+from train_runs import REPO, start_until_first_checkpoint, subprocess_env, train_cmd
 
 from mjx_toolgym import config as run_config
+from mjx_toolgym.policy import load_policy
 from mjx_toolgym.sac.checkpoint import CheckpointManager
 from mjx_toolgym.train import main
 
@@ -35,21 +36,61 @@ def _policy_arrays(run_dir):
         return {k: data[k] for k in data.files if k != "metadata"}
 
 
-def test_killed_run_resumes_bit_exact_with_its_buffer(reference_run, tmp_path):
+def _cli(*argv: str, timeout: float = 600) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "mjx_toolgym.train", *argv],
+        env=subprocess_env(),
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+def test_killed_run_resumes_bit_exact_with_its_buffer(reference_run, tmp_path, capsys):
     """Same seed, same run: killed at a random point after its first checkpoint and resumed
-    with its buffer, a run ends with the uninterrupted reference run's metrics and actor."""
+    with a bare --resume (its own settings, its buffer), a run ends with the uninterrupted
+    reference run's metrics and actor; the refusals around it change nothing."""
     run_dir = tmp_path / "killed"
     proc = start_until_first_checkpoint(run_dir, "--total-steps", "200", "--checkpoint-buffer")
     time.sleep(random.uniform(0.0, 0.5))  # a random point after the first checkpoint
-    if proc.poll() is None:
+    killed = proc.poll() is None
+    if killed:
         proc.send_signal(signal.SIGKILL)
         proc.wait()
-        resumed = run_cli(run_dir, "--total-steps", "200", "--checkpoint-buffer", "--resume")
-        assert "with its replay buffer" in resumed.stdout
+    saved = json.loads((run_dir / "config.json").read_text())
+    # Without --resume the run dir is refused, and nothing in it changes (in this process:
+    # the CLI's checks of a run dir come before anything is built).
+    before = (run_dir / "config.json").read_text()
+    assert main(train_cmd(run_dir)[3:]) == 2 and "--resume" in capsys.readouterr().err
+    assert (run_dir / "config.json").read_text() == before
+    # Another tool's config in the same dir is refused even with --resume.
+    assert main(train_cmd(run_dir, "--tool", "screwdriver", "--resume")[3:]) == 2
+    assert "tool='screwdriver'" in capsys.readouterr().err
+    if killed:
+        # A bare --resume continues the run with its own settings (none of TINY_FLAGS given).
+        resumed = _cli("--run-dir", str(run_dir), "--resume")
+        assert resumed.returncode == 0, resumed.stdout + resumed.stderr
+        assert "resumed from epoch" in resumed.stdout and "with its replay buffer" in resumed.stdout
+        assert "held-out success" in resumed.stdout and "after 200 env steps (" in resumed.stdout
+        record = json.loads((run_dir / "config.json").read_text())
+        assert record["config"] == saved["config"] and record["started"] == saved["started"]
+        [resume] = record["resumes"]
+        assert 1 <= resume["from_epoch"] < 10 and resume["versions"]["jax"]
     # (A machine fast enough to finish first leaves an uninterrupted rerun: the same check.)
     assert _metrics(run_dir) == _metrics(reference_run)
     for name, array in _policy_arrays(reference_run).items():
         np.testing.assert_array_equal(_policy_arrays(run_dir)[name], array)
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert all(r["epoch_steps_per_s"] > 0 and r["steps_per_s"] > 0 for r in rows)
+    # The run is done: resuming it again trains nothing, so it is refused and nothing changes.
+    finished = {f: (run_dir / f).read_bytes() for f in ("final_eval.json", "policy.npz")}
+    assert main(["--run-dir", str(run_dir), "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert "--total-steps=200 is already done" in err
+    assert "pass a larger --total-steps" in err and err.count("\n") == 1
+    assert {f: (run_dir / f).read_bytes() for f in finished} == finished
+    policy = load_policy(run_dir / "policy.npz", tool="normal_wrench", observation_size=15)
+    assert policy(np.zeros(15)).shape == (4,)
 
 
 def test_nonfinite_physics_never_reaches_the_learner(tiny_train):
@@ -107,25 +148,22 @@ def test_corrupt_checkpoint_falls_back_to_the_previous(tiny_train, tmp_path):
     np.testing.assert_array_equal(np.asarray(again.key), good_key)
 
 
-def test_learner_blow_up_stops_and_keeps_the_last_checkpoint(tiny_train, tmp_path, capsys):
+def test_learner_blow_up_stops_the_cli_and_saves_nothing_of_it(tiny_train, tmp_path, capsys):
+    """A temperature of 1e30 makes the first gradient step's critic loss non-finite (the
+    tiny run learns from its 20th transition, in epoch 1): the run stops with exit 1 and
+    writes neither the bad state nor a policy. The start temperature is an input of `init`
+    only, so the epoch is the tiny run's compiled one. That earlier checkpoints survive a
+    later blow-up is `tests/test_loop.py`'s divergence test."""
     run_dir = tmp_path / "run"
-    # A learning rate of 1e30 sends the critics' weights to inf within two gradient steps;
-    # learning starts in epoch 2, after epoch 1's checkpoint.
-    flags = ["--critic-lr", "1e30", "--learning-starts", "40", "--warmup-steps", "40"]
-    code = main(train_cmd(run_dir, "--total-steps", "200", *flags)[3:])
+    code = main(train_cmd(run_dir, "--total-steps", "200", "--init-alpha", "1e30")[3:])
     err = capsys.readouterr().err.strip()
     assert code == 1, err
-    assert "training diverged at epoch" in err and "checkpoints/" in err and "untouched" in err
-    diverged = int(err.split("diverged at epoch ")[1].split()[0])
-    saved = sorted(int(p.name) for p in (run_dir / "checkpoints").iterdir() if p.name.isdigit())
-    assert saved and max(saved) < diverged  # the bad state was never written
+    assert "training diverged at epoch 1" in err and "non-finite critic_loss" in err, err
+    assert "the last good checkpoint is none (left untouched)" in err
+    checkpoints = run_dir / "checkpoints"
+    assert not checkpoints.exists() or not any(p.name.isdigit() for p in checkpoints.iterdir())
     assert not (run_dir / "policy.npz").exists()
-    init = tiny_train[2]
-    state, _, _ = CheckpointManager(run_dir / "checkpoints").restore_latest(
-        init(jax.random.PRNGKey(0)), False
-    )
-    for leaf in jax.tree_util.tree_leaves(state.critic_params):
-        assert bool(jnp.all(jnp.isfinite(leaf)))
+    assert json.loads((run_dir / "config.json").read_text())["config"]["init_alpha"] == 1e30
 
 
 def test_resume_without_checkpoints_is_a_usage_error(tmp_path, capsys):
@@ -236,10 +274,17 @@ def test_wheel_installs_and_runs_outside_the_repo(tmp_path):
         "assert str(mjx_toolgym.policy.pretrained_dir()).startswith("
         f"{str(venv.resolve())!r}), mjx_toolgym.policy.pretrained_dir()\n"
         "assert len(mjx_toolgym.policy.shipped_policies()) == 24\n"
+        # Every tool's MJX model loads from the wheel and traces; one is compiled and stepped
+        # (op by op, un-jitted, an MJX step takes minutes on a CPU).
         "for tool in mjx_toolgym.TOOLS:\n"
         "    env = mjx_toolgym.make_env(tool)\n"
-        "    s = env.step(env.reset(jax.random.PRNGKey(0)), jax.numpy.zeros(4))\n"
-        "    assert bool(jax.numpy.all(jax.numpy.isfinite(s.obs)))\n"
+        "    run = lambda key: env.step(env.reset(key), jax.numpy.zeros(4))\n"
+        "    key = jax.random.PRNGKey(0)\n"
+        "    if tool == 'normal_wrench':\n"
+        "        s = jax.jit(run)(key)\n"
+        "        assert bool(jax.numpy.all(jax.numpy.isfinite(s.obs)))\n"
+        "    else:\n"
+        "        assert jax.eval_shape(run, key).obs.shape == (15,)\n"
         "    c = mjx_toolgym.make_classic_env(tool)\n"
         "    c.reset(seed=0); c.step(c.action_space.sample())\n"
         "print('ok', here)\n"

@@ -505,12 +505,13 @@ def test_update_order_sets_only_which_critic_the_actor_climbs(nets, gradient_ste
     start, sequential, batch, optimizers = gradient_steps["sequential"]
     _, simultaneous, _, _ = gradient_steps["simultaneous"]
     leaves = jax.tree_util.tree_leaves
-    # The critics and the temperature update the same way in both orders...
+    # The critics and the temperature update the same way in both orders (to float32
+    # rounding: the two orders are two XLA programs, which may sum in different orders)...
     for a, b in zip(
         leaves(sequential.critic_params), leaves(simultaneous.critic_params), strict=True
     ):
-        np.testing.assert_array_equal(a, b)
-    np.testing.assert_array_equal(sequential.log_alpha, simultaneous.log_alpha)
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(sequential.log_alpha, simultaneous.log_alpha, rtol=1e-6)
     # ...the actors differ, and the simultaneous one is Adam's step on the loss at the
     # starting critic, the sequential one on the loss at the updated critic.
     assert any(

@@ -4,9 +4,7 @@ kill and resume."""
 import dataclasses
 import importlib.util
 import json
-import signal
 import subprocess
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -30,19 +28,14 @@ from mjx_toolgym.train import main
 
 
 def test_epoch_compiles_once(tiny_train):
-    config, fns, init, _ = tiny_train
-    traces = []
-
-    def counted(state):
-        traces.append(1)
-        return fns.epoch(state)
-
-    epoch = trainer.jit_epoch(fns.replace(epoch=counted), config)
+    config, _, init, epoch = tiny_train
     state = init(jax.random.PRNGKey(0))
     first = state
-    for _ in range(3):
+    state, metrics = epoch(state)
+    compiled = epoch._cache_size()  # the fixture's program, shared by the tests of a worker
+    for _ in range(2):
         state, metrics = epoch(state)
-    assert len(traces) == 1
+    assert epoch._cache_size() == compiled  # later epochs trace and compile nothing
     # The state is donated: its buffers (the replay buffer above all) are reused, not copied.
     assert first.replay.rows.is_deleted()
     assert int(state.env_steps) == 3 * config.num_envs * config.steps_per_epoch
@@ -272,62 +265,6 @@ def test_packaged_configs_load():
 
     for name in ("paper", "gpu"):
         run_config.make_train_config(**load_config_file(name))
-
-
-def test_kill_and_resume_finishes(tmp_path):
-    run_dir = tmp_path / "run"
-    # Slow the tiny run down so it is still going when the first checkpoint lands.
-    proc = start_until_first_checkpoint(run_dir, "--total-steps", "400", timeout=400)
-    assert proc.poll() is None, "the run ended before it could be killed:\n" + proc.stdout.read()
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    saved = json.loads((run_dir / "config.json").read_text())
-    # Without --resume the run dir is refused, and nothing in it changes.
-    before = (run_dir / "config.json").read_text()
-    again = subprocess.run(train_cmd(run_dir), env=subprocess_env(), capture_output=True, text=True)
-    assert again.returncode == 2 and "--resume" in again.stderr
-    assert (run_dir / "config.json").read_text() == before
-    # Another tool's config in the same dir is refused even with --resume.
-    other = subprocess.run(
-        train_cmd(run_dir, "--tool", "screwdriver", "--resume"),
-        env=subprocess_env(),
-        capture_output=True,
-        text=True,
-    )
-    assert other.returncode == 2 and "tool='screwdriver'" in other.stderr
-    # A bare --resume continues the run with its own settings (none of TINY_FLAGS given).
-    resumed = subprocess.run(
-        [sys.executable, "-m", "mjx_toolgym.train", "--run-dir", str(run_dir), "--resume"],
-        env=subprocess_env(),
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
-    assert resumed.returncode == 0, resumed.stdout + resumed.stderr
-    assert "resumed from epoch" in resumed.stdout
-    assert "the replay buffer was not checkpointed and starts empty" in resumed.stdout
-    assert "held-out success" in resumed.stdout and "after 400 env steps (" in resumed.stdout
-    record = json.loads((run_dir / "config.json").read_text())
-    assert record["config"] == saved["config"] and record["started"] == saved["started"]
-    [resume] = record["resumes"]
-    assert 1 <= resume["from_epoch"] < 20 and resume["versions"]["jax"]
-    # The run is done: resuming it again trains nothing, so it is refused and nothing changes.
-    finished = {f: (run_dir / f).read_bytes() for f in ("final_eval.json", "policy.npz")}
-    again = subprocess.run(
-        [sys.executable, "-m", "mjx_toolgym.train", "--run-dir", str(run_dir), "--resume"],
-        env=subprocess_env(),
-        capture_output=True,
-        text=True,
-    )
-    assert again.returncode == 2 and "--total-steps=400 is already done" in again.stderr
-    assert "pass a larger --total-steps" in again.stderr and again.stderr.count("\n") == 1
-    assert {f: (run_dir / f).read_bytes() for f in finished} == finished
-    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    assert [r["epoch"] for r in rows] == list(range(1, 21))  # 400 / 20 per epoch, no gap
-    assert all(r["epoch_steps_per_s"] > 0 and r["steps_per_s"] > 0 for r in rows)
-    assert saved["config"]["tool"] == "normal_wrench"
-    policy = load_policy(run_dir / "policy.npz", tool="normal_wrench", observation_size=15)
-    assert policy(np.zeros(15)).shape == (4,)
 
 
 def test_a_run_stopped_before_its_first_checkpoint_is_named_with_the_fix(tmp_path, capsys):

@@ -15,11 +15,11 @@ import sys
 import time
 from pathlib import Path
 
-import jax
 import pytest
 
 from mjx_toolgym import config as run_config
 from mjx_toolgym import runs, training
+from mjx_toolgym.sac import parallel
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -110,10 +110,14 @@ def start_until_first_checkpoint(run_dir: Path, *flags: str, timeout: float = 60
 
 @pytest.fixture(scope="session")
 def tiny_train():
-    """(config, fns, jitted init, jitted epoch) of `TINY`, compiled once per test run."""
+    """(config, fns, jitted init, jitted epoch) of `TINY`, compiled once per test run.
+
+    They are the CLI's own programs (`training.jit_train_fns`, the epoch donating its
+    state), so the CLI runs of these settings load them from the persistent cache.
+    """
     config = run_config.make_train_config(**TINY)
-    fns = training.make_train_fns(config)
-    return config, fns, jax.jit(fns.init), jax.jit(fns.epoch)
+    programs = training.jit_train_fns(config, parallel.make_mesh(config.devices))
+    return config, programs.fns, programs.init, programs.epoch
 
 
 @pytest.fixture(scope="session")
