@@ -15,6 +15,7 @@ import numbers
 from typing import Any
 
 from mjx_toolgym import _compat
+from mjx_toolgym.obs import FEATURES
 from mjx_toolgym.sac.networks import CRITIC_LAYOUTS
 from mjx_toolgym.sac.trainer import CUDA_GRAPHS, EVAL_SEED_BASE, LEARN_GATES, UPDATE_ORDERS
 from mjx_toolgym.tasks import TOOLS, make_task_config, task_overrides
@@ -61,6 +62,10 @@ class TrainConfig:
         or "separate" (two MLPs, as brax's) (`CRITIC_LAYOUTS`); the same networks.
       hidden: sizes of the hidden layers of actor and critics (paper: 256, 256).
       normalize_obs: normalise observations with running statistics.
+      features: what the networks see of the observation (`obs.FEATURES`). "raw": the
+        paper's 15 numbers. "relative": those and, derived from them, the screw's pose
+        relative to the end-effector and to the observed tooltip, each in that frame (25
+        inputs). The observation, the replay buffer and the env are the same either way.
       steps_per_epoch: vectorised env steps per jitted epoch (between logs).
       eval_every: evaluate every this many epochs (0: only at the end).
       eval_episodes: held-out evaluation episodes (fixed keys, deterministic policy).
@@ -111,6 +116,7 @@ class TrainConfig:
     cuda_graphs: str = "xla"
     hidden: tuple[int, ...] = (256, 256)
     normalize_obs: bool = True
+    features: str = "raw"
     steps_per_epoch: int = 50
     eval_every: int = 5
     eval_episodes: int = 64
@@ -295,6 +301,8 @@ def _check_choices(config: TrainConfig) -> None:
             config.critic_layout,
             f"choose one of {', '.join(CRITIC_LAYOUTS)}",
         )
+    if config.features not in FEATURES:
+        _fail("features", config.features, f"choose one of {', '.join(FEATURES)}")
     if config.cuda_graphs not in CUDA_GRAPHS:
         _fail("cuda_graphs", config.cuda_graphs, f"choose one of {', '.join(CUDA_GRAPHS)}")
     if config.impl not in _compat.MJX_IMPLS:

@@ -25,6 +25,8 @@ NUM_EPISODE_UNIFORMS = 11
 """Uniform draws that fix one episode: screw pose (4), start pose (4), noise (3)."""
 NUM_GRASP_UNIFORMS = 3
 """Further uniform draws of the moving grasp (x, y, yaw), taken only when it is on."""
+FEATURES = {"raw": OBSERVATION_SIZE, "relative": OBSERVATION_SIZE + 2 * POSE_SIZE}
+"""The networks' input encodings (`TrainConfig.features`) and the input size of each."""
 
 
 def wrap_angle(xp: Any, angle: Any, period: float = 2 * math.pi) -> Any:
@@ -43,6 +45,46 @@ def rotate_z(xp: Any, yaw: Any, vec: Any) -> Any:
     x, y = vec[..., 0], vec[..., 1]
     z = xp.zeros_like(c * x) + vec[..., 2]  # broadcast when only one side is batched
     return xp.stack([c * x - s * y, s * x + c * y, z], axis=-1)
+
+
+def relative_pose(xp: Any, frame: Any, pose: Any) -> Any:
+    """`pose` seen from `frame`, both encoded poses (..., 5): (x, y, z, cos yaw, sin yaw).
+
+    The position difference is rotated by minus the frame's yaw into the frame; the relative
+    yaw's cos and sin come from the angle-difference identities on the two (cos, sin) pairs.
+    """
+    dx, dy, dz = (pose[..., i] - frame[..., i] for i in range(3))
+    fc, fs, pc, ps = frame[..., 3], frame[..., 4], pose[..., 3], pose[..., 4]
+    return xp.stack(
+        [fc * dx + fs * dy, fc * dy - fs * dx, dz, pc * fc + ps * fs, ps * fc - pc * fs], axis=-1
+    )
+
+
+def network_inputs(xp: Any, obs: Any, features: str) -> Any:
+    """What the networks see of the observations `obs` (..., 15) under encoding `features`.
+
+    "raw" is the observation itself (the same array). "relative" appends to it the screw's
+    pose relative to the observed end-effector pose, in that pose's frame, and the screw's
+    pose relative to the observed (noisy) tooltip, in its frame (`relative_pose`): 25
+    inputs. Without the anchor the observed end-effector pose is zeros, and so are the
+    first block's entries that depend on its yaw.
+
+    Raises:
+      ValueError: `features` is not one of `FEATURES`.
+    """
+    if features == "raw":
+        return obs
+    if features != "relative":
+        raise ValueError(f"features={features!r}: choose one of {', '.join(FEATURES)}")
+    screw = obs[..., OBS_LAYOUT["screw_pose"]]
+    return xp.concatenate(
+        [
+            obs,
+            relative_pose(xp, obs[..., OBS_LAYOUT["ee_pose"]], screw),
+            relative_pose(xp, obs[..., OBS_LAYOUT["tooltip_pose"]], screw),
+        ],
+        axis=-1,
+    )
 
 
 def tooltip_pose(xp: Any, qpos: Any, tooltip_offset: Any, grasp: Any = None) -> tuple[Any, Any]:

@@ -1,9 +1,11 @@
 """The numpy policy file: export, load, the task a policy belongs to, and shipped policies.
 
 This module imports neither jax nor mujoco, so a trained policy runs anywhere numpy does.
-The file (`.npz`) holds the actor's dense layers, the observation normaliser, and a JSON
-record of the format version, tool, anchor flag, observation layout, action scaling,
-architecture, the task it was trained on and package versions.
+The file (`.npz`) holds the actor's dense layers, the normaliser of its inputs, and a JSON
+record of the format version, tool, anchor flag, observation layout, input encoding
+(`features`: the policy maps each observation through `obs.network_inputs` before its
+normaliser; a file without it is "raw"), action scaling, architecture, the task it was
+trained on and package versions.
 
 The policies behind the results table ship with the package: `load_pretrained(tool)` loads
 one by name (`results/paper/policies/` in a source checkout, `mjx_toolgym/pretrained/` in
@@ -23,6 +25,13 @@ from typing import Any
 import numpy as np
 
 from mjx_toolgym._cli import atomic_write, package_versions
+from mjx_toolgym.obs import (
+    ACTION_SIZE,
+    FEATURES,
+    OBS_LAYOUT,
+    OBSERVATION_SIZE,
+    network_inputs,
+)
 
 FORMAT = "mjx_toolgym.policy"
 FORMAT_VERSION = 1
@@ -61,7 +70,7 @@ def export_policy(
     Args:
       path: the `.npz` file to write.
       actor_params: the actor's Flax params.
-      normalizer: the observation normaliser state (mean, var).
+      normalizer: the normaliser state (mean, var) of the actor's inputs (`config.features`).
       config: the run's `TrainConfig`.
       selection: how this actor was chosen among the run's (recorded as
         `metadata["selection"]`), e.g. its held-out success and env steps; None for the
@@ -71,13 +80,21 @@ def export_policy(
 
     Returns:
       The path written.
+
+    Raises:
+      ValueError: the normaliser's size is not the input size of `config.features`.
     """
-    from mjx_toolgym.obs import ACTION_SIZE, OBS_LAYOUT, OBSERVATION_SIZE
     from mjx_toolgym.tasks import make_task_config, task_overrides
 
     overrides = task_overrides(config)
     task = make_task_config(**overrides)
     layers = _dense_layers(actor_params)
+    input_size = FEATURES[config.features]
+    if np.shape(normalizer.mean) != (input_size,):
+        raise ValueError(
+            f"normalizer has size {np.shape(normalizer.mean)}; features={config.features!r} "
+            f"gives the actor {input_size} inputs"
+        )
     metadata = {
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
@@ -86,6 +103,8 @@ def export_policy(
         "observation_size": OBSERVATION_SIZE,
         "action_size": ACTION_SIZE,
         "obs_layout": {k: [s.start, s.stop] for k, s in OBS_LAYOUT.items()},
+        "features": config.features,
+        "input_size": input_size,
         "action_scale": {"pos_m": task.action_scale_pos, "yaw_rad": task.action_scale_yaw},
         "architecture": {
             "hidden": list(config.hidden),
@@ -125,9 +144,11 @@ class NumpyPolicy:
     """A loaded policy: `policy(obs) -> action`, deterministic, for (15,) or (N, 15) inputs.
 
     `policy.sample(obs, rng)` draws from the same tanh-Gaussian the policy trained with.
+    Each observation goes through `obs.network_inputs` of the policy's `features`, then the
+    normaliser and the layers.
 
     Attributes:
-      tool, anchor, observation_size, action_size, metadata.
+      tool, anchor, observation_size, action_size, features, metadata.
     """
 
     def __init__(self, arrays: dict[str, np.ndarray], metadata: dict[str, Any]):
@@ -136,6 +157,7 @@ class NumpyPolicy:
         self.anchor = metadata["anchor"]
         self.observation_size = metadata["observation_size"]
         self.action_size = metadata["action_size"]
+        self.features = metadata.get("features", "raw")
         count = len([k for k in arrays if k.startswith("kernel_")])
         self._layers = [(arrays[f"kernel_{i}"], arrays[f"bias_{i}"]) for i in range(count)]
         self._mean = arrays["norm_mean"]
@@ -175,6 +197,7 @@ class NumpyPolicy:
                 f"{anchor} the anchor) expects {self.observation_size}: build it with "
                 "mjx_toolgym.obs.build_observation for the policy's tool and anchor setting"
             )
+        x = network_inputs(np, x, self.features)
         if self._normalize:
             x = np.clip((x - self._mean) / self._std, -10.0, 10.0)
         for kernel, bias in self._layers[:-1]:
@@ -232,6 +255,11 @@ def load_policy(
         raise PolicyFileError(
             f"{path} has format version {metadata.get('format_version')!r}; this mjx_toolgym "
             f"reads version {FORMAT_VERSION}"
+        )
+    if metadata.get("features", "raw") not in FEATURES:
+        raise PolicyFileError(
+            f"{path} encodes its inputs as features={metadata['features']!r}; this "
+            f"mjx_toolgym knows {', '.join(FEATURES)}"
         )
     if tool is not None and metadata["tool"] != tool:
         raise PolicyFileError(

@@ -1,16 +1,21 @@
 """The SAC of a task: builds a run's envs from its `TrainConfig` and hands them to the SAC.
 
 The SAC package (`mjx_toolgym.sac`) is given its envs and knows no task; this module is the
-one place that turns a run's settings into the MJX envs it trains and is evaluated on.
+one place that turns a run's settings into the MJX envs it trains and is evaluated on, and
+into the encoding its networks see the observations in (`obs.network_inputs` of
+`features`, handed to the SAC as its `input_fn`).
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import jax
+import jax.numpy as jnp
 
+from mjx_toolgym import obs
 from mjx_toolgym.config import TrainConfig
 from mjx_toolgym.env import make_env
 from mjx_toolgym.sac import parallel, trainer
@@ -39,10 +44,15 @@ def make_envs(config: TrainConfig) -> tuple[Any, Any]:
     return env, env.unwrapped
 
 
+def make_input_fn(config: TrainConfig) -> Callable:
+    """The networks' inputs of observations under `config.features` (`obs.network_inputs`)."""
+    return functools.partial(obs.network_inputs, jnp, features=config.features)
+
+
 def make_train_fns(config: TrainConfig, mesh: Any = None) -> trainer.TrainFns:
-    """`sac.trainer.make_train_fns` on the envs of `config` (`make_envs`)."""
+    """`sac.trainer.make_train_fns` on the envs of `config` (`make_envs`) and its encoding."""
     env, eval_env = make_envs(config)
-    return trainer.make_train_fns(config, env, eval_env, mesh)
+    return trainer.make_train_fns(config, env, eval_env, mesh, input_fn=make_input_fn(config))
 
 
 class JittedTrainFns(NamedTuple):
@@ -83,4 +93,4 @@ def jit_train_fns(config: TrainConfig, mesh: Any) -> JittedTrainFns:
 def train(key: jax.Array, config: TrainConfig) -> tuple[trainer.TrainState, dict[str, Any]]:
     """`sac.trainer.train` on the envs of `config`: pure, jittable, vmappable over keys."""
     env, eval_env = make_envs(config)
-    return trainer.train(key, config, env, eval_env)
+    return trainer.train(key, config, env, eval_env, input_fn=make_input_fn(config))

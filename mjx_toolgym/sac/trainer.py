@@ -3,7 +3,8 @@
 One epoch is a single jitted function: a `lax.scan` over `steps_per_epoch` steps of the
 vmapped env, each followed by `grad_steps_per_env_step` gradient steps on batches drawn from
 the device-resident replay buffer. The algorithm is handed its envs (brax's `Env` API, the
-training env auto-resetting): it knows no task. `train(key, config, env)` chains `init` and
+training env auto-resetting) and, optionally, `input_fn`, what its networks see of an
+observation: it knows no task. `train(key, config, env)` chains `init` and
 epochs in one `lax.scan`, so it is pure and vmaps over seeds; `sac.loop.run_epochs` calls
 the same `init` and `epoch` from a host loop that logs, evaluates and checkpoints.
 """
@@ -250,9 +251,15 @@ class _Parts:
     optimizers: Optimizers = flax.struct.field(pytree_node=False)
     env: Any = flax.struct.field(pytree_node=False)
     constrain: Callable = flax.struct.field(pytree_node=False)
+    input_fn: Callable = flax.struct.field(pytree_node=False)
+    input_size: int = flax.struct.field(pytree_node=False)
 
-    def normalize(self, normalizer: Any, obs: jax.Array) -> jax.Array:
-        return networks.normalize(normalizer, obs) if self.config.normalize_obs else obs
+    def normalize(self, normalizer: Any, inputs: jax.Array) -> jax.Array:
+        return networks.normalize(normalizer, inputs) if self.config.normalize_obs else inputs
+
+    def inputs(self, normalizer: Any, obs: jax.Array) -> jax.Array:
+        """The networks' normalised inputs for observations `obs` (`input_fn`)."""
+        return self.normalize(normalizer, self.input_fn(obs))
 
 
 def _init(parts: _Parts, key: jax.Array) -> TrainState:
@@ -260,7 +267,9 @@ def _init(parts: _Parts, key: jax.Array) -> TrainState:
     config, env = parts.config, parts.env
     obs_size, action_size = env.observation_size, env.action_size
     key, actor_key, env_key = jax.random.split(key, 3)
-    actor_params, critic_params = networks.init_params(parts.nets, actor_key, obs_size, action_size)
+    actor_params, critic_params = networks.init_params(
+        parts.nets, actor_key, parts.input_size, action_size
+    )
     log_alpha = jnp.asarray(math.log(config.init_alpha), jnp.float32)
     env_state = jax.vmap(env.reset)(jax.random.split(env_key, config.num_envs))
     return TrainState(
@@ -271,7 +280,7 @@ def _init(parts: _Parts, key: jax.Array) -> TrainState:
         actor_opt=parts.optimizers.actor.init(actor_params),
         critic_opt=parts.optimizers.critic.init(critic_params),
         alpha_opt=parts.optimizers.alpha.init(log_alpha),
-        normalizer=networks.init_normalizer(obs_size),
+        normalizer=networks.init_normalizer(parts.input_size),
         replay=replay.init_replay(config.buffer_capacity, obs_size, action_size),
         env_state=env_state,
         episode_return=jnp.zeros((config.num_envs,)),
@@ -291,8 +300,8 @@ def _gradient_steps(parts: _Parts, state: TrainState, key: jax.Array):
             replay.unpack(rows, state.replay.obs_size, state.replay.action_size)
         )
         batch = sampled.replace(
-            obs=parts.normalize(state.normalizer, sampled.obs),
-            next_obs=parts.normalize(state.normalizer, sampled.next_obs),
+            obs=parts.inputs(state.normalizer, sampled.obs),
+            next_obs=parts.inputs(state.normalizer, sampled.next_obs),
         )
         return sac_gradient_step(config, parts.nets, parts.optimizers, state, batch, key)
 
@@ -343,8 +352,9 @@ def _env_step(parts: _Parts, state: TrainState, _):
     config = parts.config
     key, action_key, random_key, learn_key = jax.random.split(state.key, 4)
     obs = state.env_state.obs
+    inputs = parts.input_fn(obs)
     policy_action, _ = networks.sample_action(
-        state.actor_params, parts.nets.actor, parts.normalize(state.normalizer, obs), action_key
+        state.actor_params, parts.nets.actor, parts.normalize(state.normalizer, inputs), action_key
     )
     random_action = jax.random.uniform(random_key, policy_action.shape, minval=-1, maxval=1)
     action = jnp.where(state.env_steps < config.warmup_steps, random_action, policy_action)
@@ -363,7 +373,7 @@ def _env_step(parts: _Parts, state: TrainState, _):
     valid = next_env_state.metrics["nonfinite"] == 0
     new_replay = replay.insert(state.replay, transition, keep=valid)
     normalizer = (
-        networks.update_normalizer(state.normalizer, obs)
+        networks.update_normalizer(state.normalizer, inputs)
         if config.normalize_obs
         else state.normalizer
     )
@@ -409,9 +419,9 @@ def _epoch(parts: _Parts, state: TrainState):
 
 
 def _policy(parts: _Parts, actor_params: Any, normalizer: Any, obs: jax.Array) -> jax.Array:
-    """Deterministic action (tanh of the mean) for raw observations."""
+    """Deterministic action (tanh of the mean) for observations as the env gives them."""
     return networks.deterministic_action(
-        actor_params, parts.nets.actor, parts.normalize(normalizer, obs)
+        actor_params, parts.nets.actor, parts.inputs(normalizer, obs)
     )
 
 
@@ -458,7 +468,11 @@ def _evaluate(parts: _Parts, policy: Callable, bare_env: Any, actor_params, norm
 
 
 def make_train_fns(
-    config: TrainConfig, env: Any, eval_env: Any = None, mesh: Any = None
+    config: TrainConfig,
+    env: Any,
+    eval_env: Any = None,
+    mesh: Any = None,
+    input_fn: Callable | None = None,
 ) -> TrainFns:
     """Builds the networks and optimisers of `config` and the functions that train on `env`.
 
@@ -470,14 +484,21 @@ def make_train_fns(
         `env.unwrapped`.
       mesh: a `jax.sharding.Mesh` from `parallel.make_mesh` to train data-parallel on (each
         gradient step's batch is split along its `data` axis); None for one device.
+      input_fn: maps observations (..., obs_size) to the networks' inputs (..., input size),
+        the encoding of `config.features` (the task's layer passes `obs.network_inputs`, as
+        `mjx_toolgym.training` does); None: the observations themselves. The replay buffer
+        keeps observations; the normaliser's statistics and every network call see inputs.
     """
     from mjx_toolgym.sac import parallel
 
     if mesh is not None:
         parallel.check_mesh_fits(config, mesh.size)
-    nets = networks.make_networks(
-        env.observation_size, env.action_size, config.hidden, config.critic_layout
-    )
+    if input_fn is None and config.features != "raw":
+        raise ValueError(f"features={config.features!r} needs the input_fn of its encoding")
+    input_fn = input_fn or (lambda obs: obs)
+    probe = jax.ShapeDtypeStruct((1, env.observation_size), jnp.float32)
+    input_size = jax.eval_shape(input_fn, probe).shape[-1]
+    nets = networks.make_networks(input_size, env.action_size, config.hidden, config.critic_layout)
     optimizers = Optimizers(
         actor=optax.adam(config.actor_lr),
         critic=optax.adam(config.critic_lr),
@@ -489,6 +510,8 @@ def make_train_fns(
         optimizers=optimizers,
         env=env,
         constrain=parallel.batch_constraint(mesh),
+        input_fn=input_fn,
+        input_size=input_size,
     )
     bare_env = env.unwrapped if eval_env is None else eval_env
 
@@ -503,15 +526,21 @@ def make_train_fns(
 
 
 def train(
-    key: jax.Array, config: TrainConfig, env: Any, eval_env: Any = None
+    key: jax.Array,
+    config: TrainConfig,
+    env: Any,
+    eval_env: Any = None,
+    input_fn: Callable | None = None,
 ) -> tuple[TrainState, dict[str, jax.Array]]:
     """Trains from `key` for `config.num_epochs` epochs: pure, jittable, vmappable over keys.
+
+    `env`, `eval_env` and `input_fn` are `make_train_fns`'s.
 
     Returns:
       The final state and the per-epoch metrics (leading axis: epochs), with the held-out
       evaluation of the final policy under `final_eval`.
     """
-    fns = make_train_fns(config, env, eval_env)
+    fns = make_train_fns(config, env, eval_env, input_fn=input_fn)
     state = fns.init(key)
     state, history = jax.lax.scan(lambda s, _: fns.epoch(s), state, None, config.num_epochs)
     history["final_eval"] = fns.evaluate(
