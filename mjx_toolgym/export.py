@@ -6,6 +6,7 @@ newest loadable checkpoint and exports its actor.
 
 from __future__ import annotations
 
+import functools
 import json
 import sys
 from pathlib import Path
@@ -40,7 +41,6 @@ def export_run(run_dir: str | Path, out: str | Path | None = None, log: Any = pr
 
     from mjx_toolgym.config import make_train_config
     from mjx_toolgym.sac.checkpoint import CheckpointManager, NoCheckpointError
-    from mjx_toolgym.training import make_train_fns
 
     run_dir = Path(run_dir)
     out = run_dir / POLICY_FILE if out is None else Path(out)
@@ -66,9 +66,7 @@ def export_run(run_dir: str | Path, out: str | Path | None = None, log: Any = pr
             f"{record_file} is not a training run's record ({kind}); it is written by "
             "python -m mjx_toolgym.train: restore it or train the run again"
         ) from err
-    fns = make_train_fns(config)
-    template = jax.eval_shape(fns.init, jax.random.PRNGKey(0))
-    template = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), template)
+    template = jax.tree_util.tree_map(lambda s: np.zeros(s.shape, s.dtype), _state_shape(config))
     checkpoints = runs.checkpoints_dir(run_dir)
     not_yet = (
         "the run has not finished an epoch yet; export it once it has (a run stopped before "
@@ -91,6 +89,20 @@ def export_run(run_dir: str | Path, out: str | Path | None = None, log: Any = pr
     if log is not None:
         log(f"exported epoch {epoch} ({env_steps:,} env steps){damaged}")
     return path
+
+
+@functools.lru_cache(maxsize=4)
+def _state_shape(config: Any) -> Any:
+    """The train state's shapes and dtypes under `config`, which orbax restores into.
+
+    Memoised: tracing the envs' reset takes seconds, and a process that exports several runs
+    of one setting (a grid's seeds, the tests) needs it once.
+    """
+    import jax
+
+    from mjx_toolgym.training import make_train_fns
+
+    return jax.eval_shape(make_train_fns(config).init, jax.random.PRNGKey(0))
 
 
 def _check_not_newer(out: Path, env_steps: int, checkpoint: str) -> None:
