@@ -17,7 +17,8 @@ from typing import Any
 from mjx_toolgym import _compat
 from mjx_toolgym.obs import FEATURES
 from mjx_toolgym.sac.networks import CRITIC_LAYOUTS
-from mjx_toolgym.sac.trainer import CUDA_GRAPHS, EVAL_SEED_BASE, LEARN_GATES, UPDATE_ORDERS
+from mjx_toolgym.sac.trainer import CUDA_GRAPHS, EVAL_SEED_BASE, LEARN_GATES
+from mjx_toolgym.sac.update import UPDATE_ORDERS
 from mjx_toolgym.tasks import TOOLS, make_task_config, task_overrides
 
 

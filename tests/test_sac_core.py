@@ -438,7 +438,7 @@ def test_sac_learns_a_one_step_bandit():
 
 def test_target_entropy_holds_then_moves_linearly_then_holds():
     from mjx_toolgym.config import make_train_config
-    from mjx_toolgym.sac.trainer import target_entropy_at
+    from mjx_toolgym.sac.update import target_entropy_at
 
     constant = make_train_config()
     assert [float(target_entropy_at(constant, n)) for n in (0, 10**7)] == [-4.0, -4.0]
@@ -464,7 +464,8 @@ def gradient_steps(nets, params):
 def _one_gradient_step(nets, params, update_order):
     """One `sac_gradient_step` from the same state, batch and key, in the given order."""
     from mjx_toolgym.config import make_train_config
-    from mjx_toolgym.sac.trainer import Optimizers, TrainState, sac_gradient_step
+    from mjx_toolgym.sac.trainer import TrainState
+    from mjx_toolgym.sac.update import Optimizers, sac_gradient_step
 
     config = make_train_config(update_order=update_order)
     actor_params, critic_params = params
@@ -541,7 +542,8 @@ def test_update_order_sets_only_which_critic_the_actor_climbs(nets, gradient_ste
 
 def test_a_gradient_step_changes_exactly_the_learner_fields(gradient_steps):
     """`LEARNER_FIELDS` (what the select gate keeps) must list every field a step writes."""
-    from mjx_toolgym.sac.trainer import LEARNER_FIELDS, TrainState
+    from mjx_toolgym.sac.trainer import TrainState
+    from mjx_toolgym.sac.update import LEARNER_FIELDS
 
     start, after, _, _ = gradient_steps["sequential"]
 

@@ -37,7 +37,7 @@ from mjx_toolgym.bench import _flag_types as types
 from mjx_toolgym.bench import bare_c, comparison, env_throughput, report
 from mjx_toolgym.config import TrainConfig
 from mjx_toolgym.env import make_env
-from mjx_toolgym.sac.trainer import UPDATE_ORDERS
+from mjx_toolgym.sac.update import UPDATE_ORDERS
 from mjx_toolgym.tasks import TOOLS
 
 PROG = "python -m mjx_toolgym.bench"

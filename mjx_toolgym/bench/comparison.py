@@ -15,7 +15,7 @@ from typing import Any
 
 from mjx_toolgym.bench import training
 from mjx_toolgym.config import TrainConfig
-from mjx_toolgym.sac.trainer import UPDATE_ORDERS
+from mjx_toolgym.sac.update import UPDATE_ORDERS
 
 WARMUPS = ("uniform", "policy")
 """`--train-warmup`: what the project's SAC does before `learning_starts` (brax: its policy)."""
