@@ -530,19 +530,27 @@ def test_bad_train_input_exits_2_naming_the_flag(argv, flag, capsys):
 
 
 @pytest.mark.slow
-def test_several_seeds_time_both_trainers_at_each(tmp_path):
+def test_several_seeds_and_a_variant_build_time_every_trainer_at_each(tmp_path):
     # Slow: both trainers on the real physics, at two seeds (the second seed's builds come
     # from the persistent cache: the seed is an argument of the compiled functions, not a
-    # constant in them).
-    argv = [*ENV_ARGV, *TRAIN_ARGV, "--train-seed", "0,5", "--out", str(tmp_path)]
-    assert bench.main(argv) == 0
+    # constant in them), and one build beside the default with every structural knob
+    # changed (each build is a compile of the whole epoch).
+    variant = "update_order=simultaneous,learn_gate=select,critic_layout=separate"
+    argv = [*ENV_ARGV, *TRAIN_ARGV, "--train-seed", "0,5", "--train-variant", variant]
+    assert bench.main([*argv, "--out", str(tmp_path)]) == 0
     train = json.loads((tmp_path / RESULT_FILE).read_text())["train"]
-    _check_trainer_rows(train, ("project", "brax"))
+    key = "project_simultaneous_select_separate"
+    assert train["settings"]["variants"] == [
+        {},
+        {"update_order": "simultaneous", "learn_gate": "select", "critic_layout": "separate"},
+    ]
+    _check_trainer_rows(train, ("project", key, "brax"))
     first, second = train["by_seed"]
     assert (first["seed"], second["seed"]) == (0, 5)
     assert first["project"] == train["project"] and first["brax"] == train["brax"]
-    for name in ("project", "brax"):
+    for name in ("project", "brax"):  # variants are timed at the first seed only
         _check_trainer_rows(second, (name,), timed_epochs=train["settings"]["timed_epochs"])
+    assert key not in second
     over = train["over_seeds"]
     assert over["seeds"] == [0, 5] and len(over["per_seed_project_over_brax"]) == 2
     assert over["project_over_brax"] == pytest.approx(
@@ -552,24 +560,6 @@ def test_several_seeds_time_both_trainers_at_each(tmp_path):
     assert max(over["per_seed_project_over_brax"]) >= over["project_over_brax"] * 0.9999
     table = (tmp_path / TABLE_FILE).read_text()
     assert "seeds 0, 5 (the rows below at 0)" in table and "| pooled over 2 seeds |" in table
-
-
-@pytest.mark.slow
-def test_a_variant_build_is_timed_beside_the_default(tmp_path):
-    # Slow: the variant is one more compile of the whole epoch (about a minute on 2 cores);
-    # the default build, brax and the env part come from the cache of the test above.
-    # One build beside the default with every structural knob changed: each build is a compile.
-    variant = "update_order=simultaneous,learn_gate=select,critic_layout=separate"
-    argv = [*ENV_ARGV, *TRAIN_ARGV, "--train-variant", variant, "--out", str(tmp_path)]
-    assert bench.main(argv) == 0
-    train = json.loads((tmp_path / RESULT_FILE).read_text())["train"]
-    key = "project_simultaneous_select_separate"
-    assert train["settings"]["variants"] == [
-        {},
-        {"update_order": "simultaneous", "learn_gate": "select", "critic_layout": "separate"},
-    ]
-    _check_trainer_rows(train, ("project", key, "brax"))
-    table = (tmp_path / TABLE_FILE).read_text()
     assert "| project SAC (simultaneous_select_separate) |" in table
 
 

@@ -98,7 +98,9 @@ def test_select_best_needs_the_best_policy_files(reproduce, tmp_path, capsys):
 @pytest.mark.slow
 def test_trains_seeds_together_skips_finished_units_and_evaluates(reproduce, tmp_path, capsys):
     runs, out = tmp_path / "runs", tmp_path / "results"
-    common = ["--quick", "--tools", "normal_wrench", "--seeds", "0", "1"]
+    # One arm of the ablation (a GPU job's lane): the other arm is the same program with the
+    # anchor's inputs zeroed, and a second vmapped unit to compile.
+    common = ["--quick", "--tools", "normal_wrench", "--anchor", "with", "--seeds", "0", "1"]
     common += ["--runs-dir", str(runs), "--out", str(out)]
     assert reproduce.main([*common, "--skip-eval", "--total-steps", "1600"]) == 0
     anchor = runs / "normal_wrench_anchor"
@@ -109,7 +111,7 @@ def test_trains_seeds_together_skips_finished_units_and_evaluates(reproduce, tmp
     # Two seeds trained in one vmapped program still get their own networks.
     weights = [k for k in first[0].files if np.asarray(first[0][k]).ndim == 2][0]
     assert not np.array_equal(first[0][weights], first[1][weights])
-    assert (runs / "normal_wrench_noanchor" / "done.json").is_file()
+    assert not (runs / "normal_wrench_noanchor").exists()  # the arm not asked for
     for seed in (0, 1):
         rows = (anchor / f"seed{seed}" / "metrics.jsonl").read_text().splitlines()
         assert [json.loads(r)["env_steps"] for r in rows] == [800, 1600]
@@ -127,19 +129,13 @@ def test_trains_seeds_together_skips_finished_units_and_evaluates(reproduce, tmp
         capsys.readouterr().out.count(
             "done already (1,600 env steps per seed, --total-steps 1,600), skipping"
         )
-        == 2
+        == 1
     )
-    # One arm of the ablation alone (a device call's lane).
-    assert (
-        reproduce.main([*common, "--skip-eval", "--anchor", "without", "--total-steps", "1600"])
-        == 0
-    )
-    assert capsys.readouterr().out.count("done already (1,600 env steps per seed") == 1
     units = json.loads((out / "training.json").read_text())
-    assert [u["unit"] for u in units] == ["normal_wrench_noanchor"]
-    # The earlier calls' summaries (both units) are kept under their time, not replaced.
+    assert [u["unit"] for u in units] == ["normal_wrench_anchor"]
+    # The earlier call's summary is kept under its time, not replaced.
     kept = [json.loads(f.read_text()) for f in out.glob("training.2*.json")]
-    assert kept and all(len(units) == 2 for units in kept)
+    assert kept and all([u["unit"] for u in units] == ["normal_wrench_anchor"] for units in kept)
 
     # Classic MuJoCo only (the reference engine): MJX would compile every tool's env again.
     evaluate = ["--eval-only", "--eval-episodes", "2", "--eval-physics", "mujoco"]
@@ -151,16 +147,16 @@ def test_trains_seeds_together_skips_finished_units_and_evaluates(reproduce, tmp
     # The baselines ran on the grid's tool only, beside its policies.
     assert {row["tool"] for row in table["results"]} == {"normal_wrench"}
     assert (out / "paper" / "success_bars.png").is_file()
-    assert len(json.loads((out / "training.json").read_text())) == 2
+    assert len(json.loads((out / "training.json").read_text())) == 1
     capsys.readouterr()
     best_out = tmp_path / "best"
-    argv = [*common[:-2], "--out", str(best_out), *evaluate, "--select", "best", "--anchor", "with"]
+    argv = [*common[:-2], "--out", str(best_out), *evaluate, "--select", "best"]
     assert reproduce.main(argv) == 0
     assert "policy_best.npz" in capsys.readouterr().out
     assert (best_out / "paper" / "results.json").is_file()
 
     # A longer --total-steps extends a finished unit from its last checkpoint.
-    extend = ["--skip-eval", "--anchor", "with", "--total-steps", "3200", "--checkpoint-buffer"]
+    extend = ["--skip-eval", "--total-steps", "3200", "--checkpoint-buffer"]
     assert reproduce.main([*common, *extend]) == 0
     assert "extending from 1,600 to 3,200 env steps per seed" in capsys.readouterr().out
     extended = json.loads((anchor / "done.json").read_text())

@@ -69,7 +69,8 @@ def test_learn_gate_select_trains_as_cond_does(tiny_train):
     finals = []
     for epoch in (cond_epoch, jax.jit(select_fns.epoch)):
         state = init(jax.random.PRNGKey(5))
-        start_actor = state.actor_params
+        # On the host: the fixture's epoch consumes (donates) the state it is given.
+        start_actor = jax.tree_util.tree_map(np.asarray, state.actor_params)
         for _ in range(2):  # the buffer reaches learning_starts=20 at the fifth env step
             state, metrics = epoch(state)
         finals.append((state, metrics, start_actor))
