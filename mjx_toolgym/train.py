@@ -180,25 +180,28 @@ def _name_the_flag(message: str) -> str:
     return message
 
 
-def env_batch_nbytes(fns: Any, num_envs: int) -> int:
-    """Bytes of the vectorised env state (physics data, observations, info) of `num_envs`.
+def env_batch_nbytes(env_state_shape: Any) -> int:
+    """Bytes of a vectorised env state (physics data, observations, info).
 
-    Measured from the shapes `reset` produces (no allocation). The epoch's scan keeps the
-    state it carries plus the step's temporaries, so the training step needs a small multiple
-    of this; `check_memory` counts it twice.
+    Args:
+      env_state_shape: the batch's shapes and dtypes (the train state's `env_state` of
+        `jax.eval_shape`: no allocation). The epoch's scan keeps the state it carries plus
+        the step's temporaries, so the training step needs a small multiple of this;
+        `check_memory` counts it twice.
     """
     import jax
 
-    shapes = jax.eval_shape(jax.vmap(fns.env.reset), jax.ShapeDtypeStruct((num_envs, 2), "uint32"))
-    return sum(leaf.size * leaf.dtype.itemsize for leaf in jax.tree_util.tree_leaves(shapes))
+    leaves = jax.tree_util.tree_leaves(env_state_shape)
+    return sum(leaf.size * leaf.dtype.itemsize for leaf in leaves)
 
 
 def check_memory(
-    config: TrainConfig, fns: Any, device: Any, num_devices: int = 1
+    config: TrainConfig, fns: Any, device: Any, num_devices: int, env_state_shape: Any
 ) -> tuple[int, int]:
     """Prints the replay buffer's and the env batch's device memory; refuses what cannot fit.
 
     Both are split evenly over `num_devices` (data parallel), so each device holds 1/N.
+    `env_state_shape` is the train state's `env_state` under `jax.eval_shape`.
 
     Returns:
       (replay buffer bytes, env batch bytes).
@@ -211,7 +214,7 @@ def check_memory(
 
     obs_size, action_size = fns.env.observation_size, fns.env.action_size
     buffer_bytes = replay.buffer_nbytes(config.buffer_capacity, obs_size, action_size)
-    env_bytes = env_batch_nbytes(fns, config.num_envs)
+    env_bytes = env_batch_nbytes(env_state_shape)
     print(
         f"devices: {num_devices} x {device.platform} ({device.device_kind}); replay buffer "
         f"{config.buffer_capacity:,} transitions = {buffer_bytes / 2**20:.1f} MiB; env batch "
@@ -292,7 +295,7 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
     device = jax.devices()[0]
     device_name = f"{device.platform} ({device.device_kind})"
     programs = jit_train_fns(config, mesh)
-    check_memory(config, programs.fns, device, mesh.size)
+    check_memory(config, programs.fns, device, mesh.size, programs.state_shape.env_state)
     shardings, epoch_fn, evaluate_fn = programs.shardings, programs.epoch, programs.evaluate
     held_out = eval_keys(config.eval_episodes)
     # A new run's folder is made only once every check before the build has passed.

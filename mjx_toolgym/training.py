@@ -60,6 +60,7 @@ class JittedTrainFns(NamedTuple):
 
     Attributes:
       fns: the un-jitted `TrainFns` (`make_train_fns`).
+      state_shape: the train state's shapes and dtypes (`jax.eval_shape` of `init`).
       shardings: the train state's shardings on the mesh.
       init: `init(key) -> state`, its output placed on `shardings`.
       epoch: `epoch(state) -> (state, metrics)`, the state donated (`trainer.jit_epoch`).
@@ -67,6 +68,7 @@ class JittedTrainFns(NamedTuple):
     """
 
     fns: trainer.TrainFns
+    state_shape: Any
     shardings: Any
     init: Callable
     epoch: Callable
@@ -80,9 +82,11 @@ def jit_train_fns(config: TrainConfig, mesh: Any) -> JittedTrainFns:
     give equal XLA programs, which JAX's persistent cache then compiles once.
     """
     fns = make_train_fns(config, mesh)
-    shardings = parallel.state_shardings(jax.eval_shape(fns.init, jax.random.PRNGKey(0)), mesh)
+    state_shape = jax.eval_shape(fns.init, jax.random.PRNGKey(0))
+    shardings = parallel.state_shardings(state_shape, mesh)
     return JittedTrainFns(
         fns=fns,
+        state_shape=state_shape,
         shardings=shardings,
         init=jax.jit(fns.init, out_shardings=shardings),
         epoch=trainer.jit_epoch(fns, config, shardings),

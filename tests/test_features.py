@@ -136,6 +136,22 @@ def relative_run():
     return config, fns, state, metrics
 
 
+@pytest.fixture(scope="module")
+def relative_start():
+    """(config, fns, state, obs): a tiny relative run's initial state, its normaliser fed
+    the network inputs of the envs' first observations (`obs`); one `init` to compile."""
+    from mjx_toolgym.sac import networks
+
+    config = run_config.make_train_config(**TINY, features="relative")
+    fns = training.make_train_fns(config)
+    state = jax.jit(fns.init)(jax.random.PRNGKey(0))
+    obs = np.asarray(state.env_state.obs)
+    inputs = jnp.asarray(obs_lib.network_inputs(np, obs, "relative"))
+    state = state.replace(normalizer=networks.update_normalizer(state.normalizer, inputs))
+    return config, fns, state, obs
+
+
+@pytest.mark.slow  # one more training epoch to compile (about a minute on 2 cores)
 def test_a_relative_run_trains(relative_run):
     config, _, state, metrics = relative_run
     assert config.num_epochs == 1
@@ -152,12 +168,12 @@ def test_a_relative_run_trains(relative_run):
     assert all(np.isfinite(np.asarray(v)).all() for v in metrics.values())
 
 
-def test_the_numpy_policy_of_a_relative_run_matches_the_jax_policy(relative_run, tmp_path):
-    config, fns, state, _ = relative_run
+def test_the_numpy_policy_of_a_relative_run_matches_the_jax_policy(relative_start, tmp_path):
+    config, fns, state, obs = relative_start
+    assert float(state.normalizer.count) == len(obs) == config.num_envs
     path = export_policy(tmp_path / "policy.npz", state.actor_params, state.normalizer, config)
     policy = load_policy(path, observation_size=15)
     assert policy.features == "relative" and policy.metadata["input_size"] == 25
-    obs = np.asarray(state.replay.data.obs[:20])
     expected = jax.jit(fns.policy)(state.actor_params, state.normalizer, jnp.asarray(obs))
     np.testing.assert_allclose(policy(obs), np.asarray(expected), atol=1e-5)
     np.testing.assert_allclose(policy(obs[3]), np.asarray(expected[3]), atol=1e-5)

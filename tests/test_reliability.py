@@ -200,10 +200,10 @@ def test_broken_model_file_names_the_file(tmp_path):
 
 
 CLI_MODULES = ("train", "evaluate", "export", "render", "play", "export_mjcf", "bench")
-"""The commands, each `python -m mjx_toolgym.<name>` and the console script `script(name)`."""
+"""The commands, each `python -m mjx_toolgym.<name>` and its `console_script(name)`."""
 
 
-def script(command: str) -> str:
+def console_script(command: str) -> str:
     """The console script of `python -m mjx_toolgym.<command>` (pyproject's [project.scripts])."""
     return "mjx-toolgym-" + command.replace("_", "-")
 
@@ -300,18 +300,18 @@ def test_wheel_installs_and_runs_outside_the_repo(tmp_path):
     assert done.returncode == 0 and "ok" in done.stdout, done.stdout + done.stderr
     # The console scripts (`mjx-toolgym-train` is `python -m mjx_toolgym.train`, ...).
     for command in CLI_MODULES:
-        script_path = venv / "bin" / script(command)
+        script_path = venv / "bin" / console_script(command)
         helped = subprocess.run(
             [str(script_path), "--help"], cwd=tmp_path, capture_output=True, text=True
         )
         # Usage and errors name the command as typed, not `python -m mjx_toolgym.<name>`.
-        usage = f"usage: {script(command)} "
+        usage = f"usage: {console_script(command)} "
         assert helped.returncode == 0 and usage in helped.stdout, command + helped.stderr
         refused = subprocess.run(
             [str(script_path), "--no-such-flag"], cwd=tmp_path, capture_output=True, text=True
         )
         assert refused.returncode == 2 and len(refused.stderr.strip().splitlines()) == 1
-        assert refused.stderr.startswith(f"{script(command)}: error: "), refused.stderr
+        assert refused.stderr.startswith(f"{console_script(command)}: error: "), refused.stderr
 
 
 @pytest.mark.parametrize("command", CLI_MODULES)
@@ -321,7 +321,7 @@ def test_usage_and_errors_name_the_command_as_typed(command, monkeypatch, capsys
 
     command_main = importlib.import_module(f"mjx_toolgym.{command}").main
     for argv0, shown in [
-        (f"/venv/bin/{script(command)}", script(command)),
+        (f"/venv/bin/{console_script(command)}", console_script(command)),
         (str(REPO / "mjx_toolgym" / f"{command}.py"), f"python -m mjx_toolgym.{command}"),
     ]:
         monkeypatch.setattr(sys, "argv", [argv0])
