@@ -16,7 +16,7 @@ from mjx_toolgym._cli import (
     program_name,
 )
 from mjx_toolgym.baselines import BASELINES
-from mjx_toolgym.policy import PRETRAINED_SEEDS
+from mjx_toolgym.render.methods import add_pretrained_flags
 from mjx_toolgym.tasks import TOOLS
 
 PROG = "python -m mjx_toolgym.play"
@@ -43,18 +43,7 @@ def _add_source_flags(parser: Any) -> None:
         action="store_true",
         help="teleoperate the end-effector: arrows (x, y), Page Up/Down (z), Home/End (yaw)",
     )
-    parser.add_argument(
-        "--pretrained-seed",
-        type=int,
-        choices=PRETRAINED_SEEDS,
-        metavar="N",
-        help=f"--pretrained: the training seed, one of {', '.join(map(str, PRETRAINED_SEEDS))} (0)",
-    )
-    parser.add_argument(
-        "--no-anchor",
-        action="store_true",
-        help="--pretrained: the policy trained without the anchor (where one is shipped)",
-    )
+    add_pretrained_flags(parser)
 
 
 def build_parser():

@@ -18,14 +18,13 @@ from mjx_toolgym._cli import (
     print_error,
     program_name,
 )
-from mjx_toolgym.policy import PRETRAINED_SEEDS
 from mjx_toolgym.render.failures import (
     FAILURE_KINDS,
     FAILURE_TITLES,
     MAX_PER_KIND,
     failure_gallery,
 )
-from mjx_toolgym.render.methods import METHODS, Pretrained, make_method
+from mjx_toolgym.render.methods import METHODS, Pretrained, add_pretrained_flags, make_method
 from mjx_toolgym.render.scene import CAMERAS, FOLLOW
 from mjx_toolgym.render.video import check_video_path, record_video
 from mjx_toolgym.tasks import TOOLS
@@ -57,18 +56,7 @@ def _add_method_flags(parser: Any) -> None:
         help=f"a scripted method: {', '.join(METHODS)} (expert if none of --policy, "
         "--pretrained, --baseline is given)",
     )
-    parser.add_argument(
-        "--pretrained-seed",
-        type=int,
-        choices=PRETRAINED_SEEDS,
-        metavar="N",
-        help=f"--pretrained: the training seed, one of {', '.join(map(str, PRETRAINED_SEEDS))} (0)",
-    )
-    parser.add_argument(
-        "--no-anchor",
-        action="store_true",
-        help="--pretrained: the policy trained without the anchor (where one is shipped)",
-    )
+    add_pretrained_flags(parser)
 
 
 def build_parser():

@@ -217,3 +217,22 @@ def make_env(method: Method):
     from mjx_toolgym.classic import make_classic_env
 
     return make_classic_env(method.tool, **method.env_overrides)
+
+
+def add_pretrained_flags(parser: Any) -> None:
+    """Adds `--pretrained-seed` and `--no-anchor`, which pick a shipped policy for
+    `--pretrained` (the flags `render` and `play` share; `make_method` reads them)."""
+    from mjx_toolgym.policy import PRETRAINED_SEEDS
+
+    parser.add_argument(
+        "--pretrained-seed",
+        type=int,
+        choices=PRETRAINED_SEEDS,
+        metavar="N",
+        help=f"--pretrained: the training seed, one of {', '.join(map(str, PRETRAINED_SEEDS))} (0)",
+    )
+    parser.add_argument(
+        "--no-anchor",
+        action="store_true",
+        help="--pretrained: the policy trained without the anchor (where one is shipped)",
+    )
