@@ -94,12 +94,27 @@ compiled programs: the tiny run's (`tiny_train`, whose CLI runs load them from t
 persistent cache only once that worker has compiled them), and the bare open-end wrench's
 reset and step at `PARITY_BATCH` (`mjx_env`). Every other file is a group of its own."""
 
-FIRST = ("training", "bare_normal_wrench", "test_bench", "test_evaluate", "test_moving_grasp")
+WARP_GROUP = "warp"
+"""The slow tests on MuJoCo Warp, whatever their file: one worker runs them one after the
+other, so Warp builds its CPU kernels (minutes) once, into its kernel cache, where two
+workers would each build them."""
+
+
+FIRST = (
+    WARP_GROUP,
+    "training",
+    "bare_normal_wrench",
+    "test_bench",
+    "test_evaluate",
+    "test_moving_grasp",
+)
 """The groups handed out first: the longest, so that no worker is left with one of them
 while the other has finished."""
 
 
 def _group(item: pytest.Item) -> str:
+    if "warp" in item.name and item.get_closest_marker("slow") is not None:
+        return WARP_GROUP
     module = item.path.stem
     return next((name for name, files in GROUPS.items() if module in files), module)
 

@@ -1,6 +1,7 @@
 """The benchmark: one tiny in-process run that the tests below read, its parts' logic on
 stand-ins (no compile), and its handling of bad input (before anything is built)."""
 
+import contextlib
 import json
 import math
 import re
@@ -26,7 +27,7 @@ ENV_ARGV = [
 ]
 # The same settings as tests/test_brax_peer.py's brax run (whose episode length and buffer
 # are the project's defaults): 4 envs, a prefill of 8 transitions, epochs of 20 steps; the
-# slow tests below share their compiles through the persistent cache (conftest).
+# slow tests below load the small run's compiles from the persistent cache (conftest).
 TRAIN_ARGV = [
     "--train",
     "--train-envs",
@@ -66,16 +67,9 @@ def _without_physics(env):
     return env
 
 
-@pytest.fixture(scope="module")
-def small_run(tmp_path_factory):
-    """The whole bench once, through the console script's entry point: the env part, the
-    classic part and both trainers' throughput.
-
-    The envs skip their physics (`_without_physics`) but for the bench's own loop of it, the
-    bare `vmap(mjx.step)`: the bench's code and the trainers' run as they are, without
-    minutes of compiling MJX (the slow tests below run the whole bench on the real physics).
-    """
-    out = tmp_path_factory.mktemp("bench")
+@contextlib.contextmanager
+def _no_physics():
+    """The bench with every env it builds (its own, the trainers') without physics."""
 
     def train_fns(config):
         return sac_trainer.make_train_fns(config, *map(_without_physics, make_envs(config)))
@@ -84,6 +78,21 @@ def small_run(tmp_path_factory):
         patch.setattr(cli, "make_env", lambda *a, **k: _without_physics(make_env(*a, **k)))
         patch.setattr(training, "make_train_fns", train_fns)
         patch.setattr(brax_peer, "make_env", lambda *a, **k: _without_physics(make_env(*a, **k)))
+        yield
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    """The whole bench once, through the console script's entry point: the env part, the
+    classic part and both trainers' throughput.
+
+    The envs skip their physics (`_without_physics`) but for the bench's own loop of it, the
+    bare `vmap(mjx.step)`: the bench's code and the trainers' run as they are, without
+    minutes of compiling MJX. Each part on the real physics is tested where it lives: the
+    project's trainer in tests/test_train.py, brax's SAC in tests/test_brax_peer.py.
+    """
+    out = tmp_path_factory.mktemp("bench")
+    with _no_physics():
         assert bench.main([*ENV_ARGV, *TRAIN_ARGV, "--out", str(out)]) == 0
     result = json.loads((out / RESULT_FILE).read_text())
     return result, (out / TABLE_FILE).read_text()
@@ -531,13 +540,15 @@ def test_bad_train_input_exits_2_naming_the_flag(argv, flag, capsys):
 
 @pytest.mark.slow
 def test_several_seeds_and_a_variant_build_time_every_trainer_at_each(tmp_path):
-    # Slow: both trainers on the real physics, at two seeds (the second seed's builds come
-    # from the persistent cache: the seed is an argument of the compiled functions, not a
-    # constant in them), and one build beside the default with every structural knob
-    # changed (each build is a compile of the whole epoch).
+    # Slow (a minute): both trainers at two seeds (the second seed's builds come from the
+    # persistent cache: the seed is an argument of the compiled functions, not a constant in
+    # them), and one build beside the default with every structural knob changed (each build
+    # is a compile of the whole epoch), on the envs without their physics: the bench's logic
+    # and the trainers' code run as they are, and the physics changes neither.
     variant = "update_order=simultaneous,learn_gate=select,critic_layout=separate"
     argv = [*ENV_ARGV, *TRAIN_ARGV, "--train-seed", "0,5", "--train-variant", variant]
-    assert bench.main([*argv, "--out", str(tmp_path)]) == 0
+    with _no_physics():
+        assert bench.main([*argv, "--out", str(tmp_path)]) == 0
     train = json.loads((tmp_path / RESULT_FILE).read_text())["train"]
     key = "project_simultaneous_select_separate"
     assert train["settings"]["variants"] == [
@@ -565,19 +576,25 @@ def test_several_seeds_and_a_variant_build_time_every_trainer_at_each(tmp_path):
 
 @pytest.mark.slow
 def test_threshold_only_run_skips_throughput_and_stops_on_time(tmp_path):
+    # Slow (half a minute); its sections' logic is the main suite's, on stand-ins.
     argv = [*ENV_ARGV, *TRAIN_ARGV, "--train-skip-throughput", "--train-update-order"]
     argv += ["simultaneous", "--train-success-threshold", "1", "--train-seconds", "0.5"]
-    assert bench.main([*argv, "--out", str(tmp_path)]) == 0
+    with _no_physics():
+        assert bench.main([*argv, "--out", str(tmp_path)]) == 0
     train = json.loads((tmp_path / RESULT_FILE).read_text())["train"]
     assert not any(key.startswith("project") for key in train) and "brax" not in train
     ttt = train["time_to_threshold"]
     assert "project" not in ttt
     for name in ("project_simultaneous", "brax"):
-        # A tiny run never reaches 100% held-out success: each stops at its first evaluation
-        # past the half-second limit, with the success it measured there.
-        assert ttt[name]["stopped"] == "time" and ttt[name]["threshold_s"] is None
-        assert ttt[name]["total_s"] >= 0.5 and len(ttt[name]["evals"]) >= 1
-        assert 0 <= ttt[name]["final_eval_success"] <= 1
+        _check_stopped_on_time(ttt[name])
     table = (tmp_path / TABLE_FILE).read_text()
     assert "steady epoch_s" not in table and "Time to held-out success >= 1" in table
     assert "| project SAC (simultaneous) |" in table
+
+
+def _check_stopped_on_time(run):
+    # A tiny run never reaches 100% held-out success: each stops at its first evaluation
+    # past the half-second limit, with the success it measured there.
+    assert run["stopped"] == "time" and run["threshold_s"] is None
+    assert run["total_s"] >= 0.5 and len(run["evals"]) >= 1
+    assert 0 <= run["final_eval_success"] <= 1

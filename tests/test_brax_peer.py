@@ -18,8 +18,8 @@ from mjx_toolgym.config import TrainConfig
 from mjx_toolgym.env import make_env
 
 # The same settings as the `--train` runs of tests/test_bench.py (whose episode length and
-# buffer are the project's defaults), so that its slow ones share compiles with this one
-# through the persistent cache (conftest).
+# buffer are the project's defaults): its small run trains brax's SAC through the same
+# runner on the env without physics, and checks the same evaluations.
 TINY = dict(
     tool="normal_wrench",
     num_envs=4,

@@ -117,7 +117,7 @@ def test_impl_rejects_unknown_values_and_warp_on_several_devices():
 
 
 @pytest.mark.slow
-def test_training_on_warp_follows_training_on_jax(tmp_path):
+def test_training_on_warp_follows_training_on_jax(tmp_path, capsys):
     """The trainer on MuJoCo Warp's env (its CPU device here): the same learning as on JAX,
     then the CLI's run on Warp, checkpointed and extended by a resume.
 
@@ -151,14 +151,9 @@ def test_training_on_warp_follows_training_on_jax(tmp_path):
     assert load_policy(run_dir / "policy.npz") is not None
     # Switching the implementation is not a resume: the saved physics state is Warp's. (A
     # bare --resume takes the saved impl; the switch is asked for by the flag.)
-    switched = subprocess.run(
-        train_cmd(run_dir, "--impl", "jax", "--resume"),
-        env=subprocess_env(),
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert switched.returncode == 2 and "impl='jax' differs" in switched.stderr
+    capsys.readouterr()
+    assert main([*TINY_FLAGS, "--run-dir", str(run_dir), "--impl", "jax", "--resume"]) == 2
+    assert "impl='jax' differs" in capsys.readouterr().err
     # All of a machine's devices (devices=0), when it has several: one line, nothing written.
     several = {**subprocess_env(), "XLA_FLAGS": "--xla_force_host_platform_device_count=2"}
     many = subprocess.run(
