@@ -17,6 +17,7 @@ from typing import Any
 from mjx_toolgym import _compat
 from mjx_toolgym.obs import FEATURES
 from mjx_toolgym.sac.networks import CRITIC_LAYOUTS
+from mjx_toolgym.sac.schedules import LR_SCHEDULES
 from mjx_toolgym.sac.trainer import CUDA_GRAPHS, EVAL_SEED_BASE, LEARN_GATES
 from mjx_toolgym.sac.update import UPDATE_ORDERS
 from mjx_toolgym.tasks import TOOLS, make_task_config, task_overrides
@@ -50,6 +51,13 @@ class TrainConfig:
       target_entropy_anneal_from: env steps (per seed) at which the target starts to move.
       target_entropy_anneal_steps: env steps (per seed) it takes to move linearly from
         `target_entropy_per_dim` to `target_entropy_final_per_dim` (0: a jump).
+      lr_schedule: the actor's and the critics' learning rates over the run
+        (`sac.schedules.LR_SCHEDULES`): "constant" (the default), or "linear" or "cosine"
+        from `actor_lr` / `critic_lr` down to `lr_final_fraction` of them at the run's last
+        gradient step (`sac.schedules.gradient_step_horizon`, from `total_steps`). The
+        temperature's rate stays constant.
+      lr_final_fraction: the learning rates at the end of a decaying `lr_schedule`, as a
+        fraction of the starting ones (in [0, 1]).
       update_order: "sequential" (default): the actor's loss of a gradient step uses the
         critic this step has just updated. "simultaneous": every loss of a step reads the
         parameters the step started from, as brax's SAC does; XLA may then run the actor's
@@ -111,6 +119,8 @@ class TrainConfig:
     target_entropy_final_per_dim: float = -1.0
     target_entropy_anneal_from: int = 0
     target_entropy_anneal_steps: int = 0
+    lr_schedule: str = "constant"
+    lr_final_fraction: float = 0.1
     update_order: str = "sequential"
     learn_gate: str = "cond"
     critic_layout: str = "stacked"
@@ -201,6 +211,7 @@ def make_train_config(**overrides: Any) -> TrainConfig:
         _fail("tool", config.tool, f"choose one of {', '.join(TOOLS)}")
     _check_counts(config)
     _check_learner(config)
+    _check_late_learning(config)
     _check_sizes(config)
     # The task's options are the task config's to check (tasks.make_task_config).
     make_task_config(**task_overrides(config))
@@ -263,6 +274,18 @@ def _check_learner(config: TrainConfig) -> None:
             _fail(name, getattr(config, name), "must be > 0")
     if not config.hidden or any(h <= 0 for h in config.hidden):
         _fail("hidden", config.hidden, "must be a non-empty list of positive layer sizes")
+
+
+def _check_late_learning(config: TrainConfig) -> None:
+    """The learning-rate schedule."""
+    if config.lr_schedule not in LR_SCHEDULES:
+        _fail("lr_schedule", config.lr_schedule, f"choose one of {', '.join(LR_SCHEDULES)}")
+    if not 0.0 <= config.lr_final_fraction <= 1.0:
+        _fail(
+            "lr_final_fraction",
+            config.lr_final_fraction,
+            "must be in [0, 1] (the final learning rate as a fraction of the starting one)",
+        )
 
 
 def _check_sizes(config: TrainConfig) -> None:

@@ -216,6 +216,8 @@ def test_eval_keys_are_fixed_and_held_out():
         (["--target-entropy-per-dim", "nan"], "--target-entropy-per-dim=nan: must be a finite"),
         (["--time-limit-s", "nan"], "--time-limit-s=nan"),
         (["--total-steps", str(2**32)], "--total-steps=4294967296: must be at most"),
+        (["--lr-schedule", "step"], "--lr-schedule='step': choose one of constant, linear"),
+        (["--lr-final-fraction", "-1"], "--lr-final-fraction=-1.0: must be in [0, 1]"),
     ],
 )
 def test_bad_values_exit_2(tmp_path, capsys, flags, message):
@@ -319,3 +321,13 @@ def test_a_corrupt_saved_config_exits_2_and_is_left_alone(tmp_path, capsys):
     assert "config.json is corrupt" in err and "choose a new --run-dir" in err
     assert err.count("\n") == 1
     assert (run / "config.json").read_text() == "{not json"
+
+
+def test_a_run_takes_the_gradient_steps_its_learning_rate_schedule_counts(tiny_train):
+    from mjx_toolgym.sac.schedules import gradient_step_horizon
+
+    config, _, init, epoch = tiny_train
+    state = init(jax.random.PRNGKey(2))
+    for _ in range(config.num_epochs):
+        state, _ = epoch(state)
+    assert int(state.grad_steps) == gradient_step_horizon(config) == 16

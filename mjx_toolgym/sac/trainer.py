@@ -19,13 +19,13 @@ from typing import TYPE_CHECKING, Any
 import flax.struct
 import jax
 import jax.numpy as jnp
-import optax
 
 from mjx_toolgym.sac import networks, replay
 from mjx_toolgym.sac.update import (
     LEARN_METRICS,
     LEARNER_FIELDS,
     Optimizers,
+    make_optimizers,
     sac_gradient_step,
 )
 
@@ -394,15 +394,10 @@ def make_train_fns(
     probe = jax.ShapeDtypeStruct((1, env.observation_size), jnp.float32)
     input_size = jax.eval_shape(input_fn, probe).shape[-1]
     nets = networks.make_networks(input_size, env.action_size, config.hidden, config.critic_layout)
-    optimizers = Optimizers(
-        actor=optax.adam(config.actor_lr),
-        critic=optax.adam(config.critic_lr),
-        alpha=optax.adam(config.alpha_lr),
-    )
     parts = _Parts(
         config=config,
         nets=nets,
-        optimizers=optimizers,
+        optimizers=make_optimizers(config),
         env=env,
         constrain=parallel.batch_constraint(mesh),
         input_fn=input_fn,

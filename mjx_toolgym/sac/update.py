@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from mjx_toolgym.sac import losses, networks, replay
+from mjx_toolgym.sac import losses, networks, replay, schedules
 
 if TYPE_CHECKING:  # the settings' dataclass sits above the algorithm (mjx_toolgym.config)
     from mjx_toolgym.config import TrainConfig
@@ -55,6 +55,18 @@ class Optimizers:
     actor: optax.GradientTransformation = flax.struct.field(pytree_node=False)
     critic: optax.GradientTransformation = flax.struct.field(pytree_node=False)
     alpha: optax.GradientTransformation = flax.struct.field(pytree_node=False)
+
+
+def make_optimizers(config: TrainConfig) -> Optimizers:
+    """The run's Adam optimisers, the actor's and the critics' on `config.lr_schedule`.
+
+    Their rates follow `schedules.learning_rate`; the temperature's stays `alpha_lr`.
+    """
+    return Optimizers(
+        actor=optax.adam(schedules.learning_rate(config, config.actor_lr)),
+        critic=optax.adam(schedules.learning_rate(config, config.critic_lr)),
+        alpha=optax.adam(config.alpha_lr),
+    )
 
 
 def sac_gradient_step(
