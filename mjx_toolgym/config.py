@@ -51,6 +51,11 @@ class TrainConfig:
       target_entropy_anneal_from: env steps (per seed) at which the target starts to move.
       target_entropy_anneal_steps: env steps (per seed) it takes to move linearly from
         `target_entropy_per_dim` to `target_entropy_final_per_dim` (0: a jump).
+      eval_actor_tau: 0 (the default): the held-out evaluation, the best-policy selection
+        and the exported policy use the trained actor. In (0, 1]: they use an exponential
+        moving average of it, updated after every gradient step as `avg <- (1 - tau) avg +
+        tau actor` from the initial actor; the average is in the train state and its
+        checkpoints, and never acts in training.
       lr_schedule: the actor's and the critics' learning rates over the run
         (`sac.schedules.LR_SCHEDULES`): "constant" (the default), or "linear" or "cosine"
         from `actor_lr` / `critic_lr` down to `lr_final_fraction` of them at the run's last
@@ -119,6 +124,7 @@ class TrainConfig:
     target_entropy_final_per_dim: float = -1.0
     target_entropy_anneal_from: int = 0
     target_entropy_anneal_steps: int = 0
+    eval_actor_tau: float = 0.0
     lr_schedule: str = "constant"
     lr_final_fraction: float = 0.1
     update_order: str = "sequential"
@@ -277,7 +283,13 @@ def _check_learner(config: TrainConfig) -> None:
 
 
 def _check_late_learning(config: TrainConfig) -> None:
-    """The learning-rate schedule."""
+    """The averaged evaluation actor and the learning-rate schedule."""
+    if not (config.eval_actor_tau == 0.0 or 0.0 < config.eval_actor_tau <= 1.0):
+        _fail(
+            "eval_actor_tau",
+            config.eval_actor_tau,
+            "must be 0 (evaluate the trained actor) or in (0, 1] (the averaging rate, e.g. 0.005)",
+        )
     if config.lr_schedule not in LR_SCHEDULES:
         _fail("lr_schedule", config.lr_schedule, f"choose one of {', '.join(LR_SCHEDULES)}")
     if not 0.0 <= config.lr_final_fraction <= 1.0:

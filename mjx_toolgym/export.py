@@ -41,6 +41,7 @@ def export_run(run_dir: str | Path, out: str | Path | None = None, log: Any = pr
 
     from mjx_toolgym.config import make_train_config
     from mjx_toolgym.sac.checkpoint import CheckpointManager, NoCheckpointError
+    from mjx_toolgym.sac.update import eval_actor
 
     run_dir = Path(run_dir)
     out = run_dir / POLICY_FILE if out is None else Path(out)
@@ -85,7 +86,7 @@ def export_run(run_dir: str | Path, out: str | Path | None = None, log: Any = pr
     env_steps = int(state.env_steps)
     damaged = f"; {manager.set_aside_note}" if manager.set_aside_note else ""
     _check_not_newer(out, env_steps, f"epoch {epoch}, {env_steps:,} env steps{damaged}")
-    path = export_policy(out, state.actor_params, state.normalizer, config, env_steps=env_steps)
+    path = export_policy(out, eval_actor(state), state.normalizer, config, env_steps=env_steps)
     if log is not None:
         log(f"exported epoch {epoch} ({env_steps:,} env steps){damaged}")
     return path

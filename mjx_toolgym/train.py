@@ -423,12 +423,13 @@ class _Progress:
 def _finish(config: TrainConfig, run_dir: Path, result: Any, start_time: float) -> dict[str, Any]:
     """Exports the final policy, writes `final_eval.json` and prints the summary line."""
     from mjx_toolgym.sac.loop import host_floats
+    from mjx_toolgym.sac.update import eval_actor
 
     state = result.state
     eval_metrics = host_floats(result.eval_metrics)
     policy_path = export_policy(
         run_dir / runs.POLICY_FILE,
-        state.actor_params,
+        eval_actor(state),
         state.normalizer,
         config,
         env_steps=int(state.env_steps),

@@ -121,3 +121,35 @@ def test_metrics_reach_the_callbacks_as_host_values():
     assert all(type(v) is float for v in floats.values())
     assert floats == pytest.approx({"reward": 0.1, "eval_success": 0.1})
     assert report.epoch_s >= 0.0 and report.wall_s >= report.epoch_s
+
+
+def test_the_config_loop_evaluates_the_averaged_actor_when_the_state_has_one():
+    import types
+
+    seen = []
+
+    def evaluate(actor, normalizer, keys):
+        seen.append(actor)
+        return {"eval_success": 0.5}
+
+    config = types.SimpleNamespace(
+        num_epochs=2, eval_every=1, checkpoint_every=0, checkpoint_buffer=False
+    )
+    manager = types.SimpleNamespace(save=lambda epoch, state, with_buffer: None)
+    for averaged, expected in ((None, "trained"), ("averaged", "averaged")):
+        state = types.SimpleNamespace(
+            actor_params="trained", eval_actor_params=averaged, normalizer=None
+        )
+        seen.clear()
+        loop.run_config_epochs(
+            lambda s: (s, {"reward": 0.0}),
+            state,
+            config,
+            evaluate=evaluate,
+            held_out=None,
+            manager=manager,
+            start_epoch=0,
+            progress_fn=lambda report: None,
+            start_time=0.0,
+        )
+        assert seen == [expected, expected]

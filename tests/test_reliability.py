@@ -148,6 +148,44 @@ def test_corrupt_checkpoint_falls_back_to_the_previous(tiny_train, tmp_path):
     np.testing.assert_array_equal(np.asarray(again.key), good_key)
 
 
+def test_a_checkpoint_from_before_the_averaged_actor_still_loads(tiny_train, tmp_path):
+    """Such a checkpoint holds the train state's other fields; a default run restores it."""
+    import dataclasses
+    import typing
+
+    import flax.struct
+    import orbax.checkpoint as ocp
+
+    from mjx_toolgym.sac import checkpoint
+    from mjx_toolgym.sac.trainer import TrainState
+
+    _, _, init, epoch = tiny_train
+    state, _ = epoch(init(jax.random.PRNGKey(6)))
+    earlier = [
+        f.name for f in dataclasses.fields(TrainState) if f.name not in checkpoint.LATER_FIELDS
+    ]
+    annotations = {"__annotations__": dict.fromkeys(earlier, typing.Any)}
+    before = flax.struct.dataclass(type("TrainState", (), annotations))
+    old = before(**{name: getattr(state, name) for name in earlier}).replace(replay=None)
+    writer = ocp.CheckpointManager(
+        tmp_path / "checkpoints",
+        item_names=("state", "replay"),
+        options=ocp.CheckpointManagerOptions(create=True, enable_async_checkpointing=False),
+    )
+    state_item = ocp.args.StandardSave(checkpoint._strip_empty(old))
+    writer.save(1, args=ocp.args.Composite(state=state_item))
+    writer.wait_until_finished()
+    writer.close()
+    manager = CheckpointManager(tmp_path / "checkpoints")
+    restored, epoch_number, _ = manager.restore_latest(init(jax.random.PRNGKey(0)), False)
+    assert epoch_number == 1 and restored.eval_actor_params is None
+    leaves = jax.tree_util.tree_leaves
+    for a, b in zip(
+        leaves(restored.replace(replay=None)), leaves(state.replace(replay=None)), strict=True
+    ):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_learner_blow_up_stops_the_cli_and_saves_nothing_of_it(tiny_train, tmp_path, capsys):
     """A temperature of 1e30 makes the first gradient step's critic loss non-finite (the
     tiny run learns from its 20th transition, in epoch 1): the run stops with exit 1 and

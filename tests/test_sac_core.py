@@ -461,25 +461,21 @@ def gradient_steps(nets, params):
     return {order: _one_gradient_step(nets, params, order) for order in UPDATE_ORDERS}
 
 
-def _one_gradient_step(nets, params, update_order):
-    """One `sac_gradient_step` from the same state, batch and key, in the given order."""
-    from mjx_toolgym.config import make_train_config
+def _learner_state(params, optimizers, config):
+    """A train state of the learner's fields alone (no envs, no replay) and a batch."""
     from mjx_toolgym.sac.trainer import TrainState
-    from mjx_toolgym.sac.update import Optimizers, sac_gradient_step
+    from mjx_toolgym.sac.update import init_eval_actor
 
-    config = make_train_config(update_order=update_order)
     actor_params, critic_params = params
-    tx = optax.adam(1e-2)
-    optimizers = Optimizers(actor=tx, critic=tx, alpha=tx)
     log_alpha = jnp.log(jnp.float32(0.1))
     state = TrainState(
         actor_params=actor_params,
         critic_params=critic_params,
         target_critic_params=critic_params,
         log_alpha=log_alpha,
-        actor_opt=tx.init(actor_params),
-        critic_opt=tx.init(critic_params),
-        alpha_opt=tx.init(log_alpha),
+        actor_opt=optimizers.actor.init(actor_params),
+        critic_opt=optimizers.critic.init(critic_params),
+        alpha_opt=optimizers.alpha.init(log_alpha),
         normalizer=init_normalizer(OBS_SIZE),
         replay=None,
         env_state=None,
@@ -487,6 +483,7 @@ def _one_gradient_step(nets, params, update_order):
         key=jax.random.PRNGKey(0),
         env_steps=jnp.zeros((), jnp.int32),
         grad_steps=jnp.zeros((), jnp.int32),
+        eval_actor_params=init_eval_actor(config, actor_params),
     )
     keys = jax.random.split(jax.random.PRNGKey(3), 3)
     batch = Transition(
@@ -497,6 +494,18 @@ def _one_gradient_step(nets, params, update_order):
         terminated=jnp.zeros(64),
         truncated=jnp.zeros(64),
     )
+    return state, batch
+
+
+def _one_gradient_step(nets, params, update_order):
+    """One `sac_gradient_step` from the same state, batch and key, in the given order."""
+    from mjx_toolgym.config import make_train_config
+    from mjx_toolgym.sac.update import Optimizers, sac_gradient_step
+
+    config = make_train_config(update_order=update_order)
+    tx = optax.adam(1e-2)
+    optimizers = Optimizers(actor=tx, critic=tx, alpha=tx)
+    state, batch = _learner_state(params, optimizers, config)
     step = jax.jit(lambda s, b, k: sac_gradient_step(config, nets, optimizers, s, b, k))
     new_state, _ = step(state, batch, jax.random.PRNGKey(7))
     return state, new_state, batch, optimizers
@@ -556,7 +565,9 @@ def test_a_gradient_step_changes_exactly_the_learner_fields(gradient_steps):
         return any(not np.array_equal(a, b) for a, b in pairs)
 
     names = [field.name for field in dataclasses.fields(TrainState)]
-    assert {name for name in names if changed(name)} == set(LEARNER_FIELDS)
+    # Without `eval_actor_tau` there is no averaged actor to change (it is None).
+    assert start.eval_actor_params is None and after.eval_actor_params is None
+    assert {name for name in names if changed(name)} == set(LEARNER_FIELDS) - {"eval_actor_params"}
     # The target critics move a step tau towards the updated critics (not the other way).
     from mjx_toolgym.config import make_train_config
 
@@ -568,6 +579,38 @@ def test_a_gradient_step_changes_exactly_the_learner_fields(gradient_steps):
         strict=True,
     ):
         np.testing.assert_allclose(target, (1 - tau) * begun + tau * critic, rtol=1e-5, atol=1e-7)
+
+
+def test_the_averaged_actor_is_the_moving_average_of_the_actors_steps(nets, params):
+    """After k steps, `eval_actor_params` is the EMA of the actor's k+1 parameter sets."""
+    from mjx_toolgym.config import make_train_config
+    from mjx_toolgym.sac.update import eval_actor, make_optimizers, sac_gradient_step
+
+    tau = 0.3
+    config = make_train_config(eval_actor_tau=tau, lr_schedule="linear")
+    optimizers = make_optimizers(config)
+    state, batch = _learner_state(params, optimizers, config)
+    step = jax.jit(lambda s, k: sac_gradient_step(config, nets, optimizers, s, batch, k)[0])
+    leaves = jax.tree_util.tree_leaves
+    actors = [leaves(state.actor_params)]
+    for key in jax.random.split(jax.random.PRNGKey(7), 3):
+        state = step(state, key)
+        actors.append(leaves(state.actor_params))
+    expected = [np.asarray(leaf) for leaf in actors[0]]  # the average starts at the actor
+    for actor in actors[1:]:
+        expected = [
+            (1 - tau) * avg + tau * np.asarray(a) for avg, a in zip(expected, actor, strict=True)
+        ]
+    averaged = leaves(state.eval_actor_params)
+    for got, want in zip(averaged, expected, strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7)
+    assert any(not np.allclose(a, b) for a, b in zip(averaged, actors[-1], strict=True))
+    # What is evaluated and exported is the average, never the trained actor.
+    assert eval_actor(state) is state.eval_actor_params
+    assert eval_actor(state.replace(eval_actor_params=None)) is state.actor_params
+    # The schedules' step count is in the optimiser state (what a resume carries on).
+    counts = optax.tree_utils.tree_get_all_with_path(state.actor_opt, "count")
+    assert len(counts) == 2 and all(int(count) == 3 for _, count in counts)
 
 
 def test_update_order_rejects_unknown_values():

@@ -9,6 +9,7 @@ import subprocess
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 from train_runs import (  # noqa: F401  (REPO, TINY_FLAGS: tests/test_parallel.py)
     REPO,
@@ -216,6 +217,7 @@ def test_eval_keys_are_fixed_and_held_out():
         (["--target-entropy-per-dim", "nan"], "--target-entropy-per-dim=nan: must be a finite"),
         (["--time-limit-s", "nan"], "--time-limit-s=nan"),
         (["--total-steps", str(2**32)], "--total-steps=4294967296: must be at most"),
+        (["--eval-actor-tau", "2"], "--eval-actor-tau=2.0: must be 0 (evaluate the trained"),
         (["--lr-schedule", "step"], "--lr-schedule='step': choose one of constant, linear"),
         (["--lr-final-fraction", "-1"], "--lr-final-fraction=-1.0: must be in [0, 1]"),
     ],
@@ -323,6 +325,40 @@ def test_a_corrupt_saved_config_exits_2_and_is_left_alone(tmp_path, capsys):
     assert (run / "config.json").read_text() == "{not json"
 
 
+PRE_OPTION_FIELDS = (
+    "actor_params",
+    "critic_params",
+    "target_critic_params",
+    "log_alpha",
+    "actor_opt",
+    "critic_opt",
+    "alpha_opt",
+    "normalizer",
+    "replay",
+    "env_state",
+    "episode_return",
+    "key",
+    "env_steps",
+    "grad_steps",
+)
+"""The train state's fields before the averaged actor and the learning-rate schedules."""
+
+
+def test_the_default_train_state_is_the_one_from_before_the_late_learning_options(tiny_train):
+    config, _, init, _ = tiny_train
+    shape = jax.eval_shape(init, jax.random.PRNGKey(0))
+    assert shape.eval_actor_params is None  # no averaged actor: not a leaf more
+    holding = [path[0].name for path, _ in jax.tree_util.tree_leaves_with_path(shape)]
+    assert list(dict.fromkeys(holding)) == list(PRE_OPTION_FIELDS)
+    # Constant learning rates: the optimiser states of a plain Adam (no schedule's count).
+    structure = jax.tree_util.tree_structure
+    for params, opt, rate in (
+        (shape.actor_params, shape.actor_opt, config.actor_lr),
+        (shape.critic_params, shape.critic_opt, config.critic_lr),
+    ):
+        assert structure(opt) == structure(jax.eval_shape(optax.adam(rate).init, params))
+
+
 def test_a_run_takes_the_gradient_steps_its_learning_rate_schedule_counts(tiny_train):
     from mjx_toolgym.sac.schedules import gradient_step_horizon
 
@@ -331,3 +367,74 @@ def test_a_run_takes_the_gradient_steps_its_learning_rate_schedule_counts(tiny_t
     for _ in range(config.num_epochs):
         state, _ = epoch(state)
     assert int(state.grad_steps) == gradient_step_horizon(config) == 16
+
+
+def test_the_run_exports_the_averaged_actor(tmp_path, capsys):
+    import time
+    import types
+
+    from policy_files import EMPTY_NORMALIZER, actor_params
+
+    from mjx_toolgym import train as train_cli
+    from mjx_toolgym.sac import loop
+
+    config = run_config.make_train_config(**TINY, eval_actor_tau=0.5, lr_schedule="cosine")
+    trained, averaged = actor_params(seed=1), actor_params(seed=2)
+    state = types.SimpleNamespace(
+        actor_params=trained,
+        eval_actor_params=averaged,
+        normalizer=EMPTY_NORMALIZER,
+        env_steps=80,
+        grad_steps=16,
+    )
+    result = loop.LoopResult(state, 4, {"eval_success": 0.0}, loop.STOP_DONE)
+    train_cli._finish(config, tmp_path, result, time.perf_counter())
+    with np.load(tmp_path / "policy.npz") as arrays:
+        exported = arrays["kernel_0"]
+    np.testing.assert_array_equal(exported, averaged["params"]["MLP_0"]["Dense_0"]["kernel"])
+
+
+@pytest.mark.slow  # an epoch with the averaged actor and a decaying learning rate to compile
+def test_the_averaged_actor_and_the_decay_resume_bit_exact_and_export_the_average(tmp_path):
+    from mjx_toolgym.export import export_run
+    from mjx_toolgym.runs import config_record
+    from mjx_toolgym.sac.checkpoint import CheckpointManager
+    from mjx_toolgym.sac.schedules import gradient_step_horizon
+
+    config = run_config.make_train_config(
+        **TINY, eval_actor_tau=0.2, lr_schedule="linear", lr_final_fraction=0.0
+    )
+    fns = training.make_train_fns(config)
+    init, epoch = jax.jit(fns.init), jax.jit(fns.epoch)
+    leaves = jax.tree_util.tree_leaves
+    state = init(jax.random.PRNGKey(0))
+    for a, b in zip(leaves(state.eval_actor_params), leaves(state.actor_params), strict=True):
+        np.testing.assert_array_equal(a, b)  # the average starts at the initial actor
+    for _ in range(2):
+        state, _ = epoch(state)
+    run_dir = tmp_path / "run"
+    CheckpointManager(run_dir / "checkpoints").save(2, state, with_buffer=True)
+    (run_dir / "config.json").write_text(json.dumps({"config": config_record(config)}))
+    saved, straight = state, state
+    for _ in range(2):
+        straight, _ = epoch(straight)
+    manager = CheckpointManager(run_dir / "checkpoints")
+    resumed, epoch_at, _ = manager.restore_latest(init(jax.random.PRNGKey(1)), with_buffer=True)
+    for _ in range(2):
+        resumed, _ = epoch(resumed)
+    assert epoch_at == 2 and int(straight.grad_steps) == gradient_step_horizon(config)
+    for a, b in zip(leaves(straight), leaves(resumed), strict=True):
+        np.testing.assert_array_equal(a, b)
+    # The schedule's count, in the checkpointed optimiser state, reached the horizon.
+    counts = optax.tree_utils.tree_get_all_with_path(resumed.actor_opt, "count")
+    assert [int(count) for _, count in counts] == [16, 16]
+    # Export writes the checkpoint's average, not its trained actor.
+    export_run(run_dir, log=None)
+    with np.load(run_dir / "policy.npz") as arrays:
+        exported = arrays["kernel_0"]
+
+    def kernel(params):
+        return np.asarray(params["params"]["MLP_0"]["Dense_0"]["kernel"])
+
+    np.testing.assert_array_equal(exported, kernel(saved.eval_actor_params))
+    assert not np.array_equal(exported, kernel(saved.actor_params))

@@ -58,6 +58,7 @@ from mjx_toolgym.runs import (
 )
 from mjx_toolgym.sac import checkpoint, loop, trainer
 from mjx_toolgym.sac.logger import MetricsLogger
+from mjx_toolgym.sac.update import eval_actor
 from mjx_toolgym.tasks import CONTACT_BEFORE_OPTION, TOOLS
 from mjx_toolgym.train import load_config_file
 
@@ -238,7 +239,7 @@ def keep_best(unit_dir, seeds, state, config, metrics, env_steps, best) -> None:
             }
             export_policy(
                 unit_dir / f"seed{seed}" / BEST_POLICY,
-                _seed_slice(state.actor_params, i),
+                _seed_slice(eval_actor(state), i),
                 _seed_slice(state.normalizer, i),
                 dataclasses.replace(config, seed=seed),
                 selection,
@@ -343,7 +344,7 @@ def _finish_unit(unit_dir: Path, config, seeds, state, progress, start: float, e
     for i, seed in enumerate(seeds):
         export_policy(
             unit_dir / f"seed{seed}" / POLICY_FILE,
-            _seed_slice(state.actor_params, i),
+            _seed_slice(eval_actor(state), i),
             _seed_slice(state.normalizer, i),
             dataclasses.replace(config, seed=seed),
             env_steps=int(state.env_steps[i]),

@@ -43,6 +43,7 @@ import jax
 from mjx_toolgym.config import TrainConfig, make_train_config
 from mjx_toolgym.sac.loop import STOP_DONE, EpochReport, run_epochs
 from mjx_toolgym.sac.trainer import eval_keys, jit_epoch
+from mjx_toolgym.sac.update import eval_actor
 from mjx_toolgym.training import make_train_fns
 
 MAX_THRESHOLD_EPOCHS = 1_000_000
@@ -263,7 +264,7 @@ def project_to_threshold(
         epoch_fn,
         state,
         num_epochs=MAX_THRESHOLD_EPOCHS,
-        evaluate_fn=lambda s: evaluate(s.actor_params, s.normalizer, keys),
+        evaluate_fn=lambda s: evaluate(eval_actor(s), s.normalizer, keys),
         eval_every=1,
         progress_fn=record,
         stop_fn=lambda report: evals[-1]["eval_success"] >= threshold,

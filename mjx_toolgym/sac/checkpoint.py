@@ -7,6 +7,7 @@ that fails to load (corrupt, partial) is reported and the one before it is used.
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from pathlib import Path
 
@@ -14,6 +15,12 @@ import jax
 import orbax.checkpoint as ocp
 
 from mjx_toolgym.sac.trainer import TrainState
+
+LATER_FIELDS = ("eval_actor_params",)
+"""`TrainState` fields added after checkpoints were first written, each None while its option
+is off. Orbax records a None as a key that a restore must match, so a checkpoint leaves such
+a field out while it is None: the checkpoints of runs without the option are then the ones
+written before the field existed, and both load."""
 
 
 class NoCheckpointError(ValueError):
@@ -23,6 +30,15 @@ class NoCheckpointError(ValueError):
 def _strip_empty(tree):
     """Drops zero-size leaves (orbax cannot save them; mjx.Data has several)."""
     return jax.tree_util.tree_map(lambda x: None if x.size == 0 else x, tree)
+
+
+def _saved_tree(state: TrainState) -> dict:
+    """The state as a checkpoint holds it: its fields by name, `LATER_FIELDS` left out if None."""
+    tree = {field.name: getattr(state, field.name) for field in dataclasses.fields(state)}
+    for name in LATER_FIELDS:
+        if tree[name] is None:
+            del tree[name]
+    return tree
 
 
 def _refill(stripped, template):
@@ -71,7 +87,8 @@ class CheckpointManager:
 
     def save(self, epoch: int, state: TrainState, with_buffer: bool) -> None:
         """Saves `state` as epoch `epoch`; the replay buffer only if `with_buffer`."""
-        items = {"state": ocp.args.StandardSave(_strip_empty(state.replace(replay=None)))}
+        core = _strip_empty(state.replace(replay=None))
+        items = {"state": ocp.args.StandardSave(_saved_tree(core))}
         if with_buffer:
             items["replay"] = ocp.args.StandardSave(state.replay)
         self._manager.save(epoch, args=ocp.args.Composite(**items), force=True)
@@ -115,7 +132,9 @@ class CheckpointManager:
         if not epochs:
             raise NoCheckpointError(f"no checkpoint in {self.directory}")
         core = template.replace(replay=None)
-        abstract = jax.tree_util.tree_map(ocp.utils.to_shape_dtype_struct, _strip_empty(core))
+        abstract = jax.tree_util.tree_map(
+            ocp.utils.to_shape_dtype_struct, _saved_tree(_strip_empty(core))
+        )
         damaged = []
         for epoch in epochs:
             try:
@@ -130,7 +149,8 @@ class CheckpointManager:
                 )
                 damaged.append(epoch)
                 continue
-            state = _refill(restored["state"], core).replace(replay=template.replay)
+            stripped = _strip_empty(core).replace(**restored["state"])
+            state = _refill(stripped, core).replace(replay=template.replay)
             note = f"resumed from epoch {epoch} ({self.directory / str(epoch)})"
             if damaged:
                 note += f"; {self._set_aside(damaged)}"

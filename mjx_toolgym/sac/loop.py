@@ -193,19 +193,21 @@ def run_config_epochs(
       config: the run's `TrainConfig` (its epochs, evaluation and checkpoint cadence, and
         whether checkpoints hold the replay buffer).
       evaluate: `(actor_params, normalizer, keys) -> metrics`, jitted (vmapped over seeds
-        for the grid).
+        for the grid); it is given `update.eval_actor` of the state (the averaged actor
+        when `eval_actor_tau` is on).
       held_out: the held-out evaluation keys.
       manager: the run's `CheckpointManager`.
       start_epoch, progress_fn, start_time, time_limit_s: as `run_epochs` takes them.
     """
     from mjx_toolgym.sac.trainer import nonfinite_metrics
+    from mjx_toolgym.sac.update import eval_actor
 
     return run_epochs(
         epoch_fn,
         state,
         num_epochs=config.num_epochs,
         start_epoch=start_epoch,
-        evaluate_fn=lambda s: evaluate(s.actor_params, s.normalizer, held_out),
+        evaluate_fn=lambda s: evaluate(eval_actor(s), s.normalizer, held_out),
         eval_every=config.eval_every,
         save_fn=lambda epoch, s: manager.save(epoch, s, config.checkpoint_buffer),
         checkpoint_every=config.checkpoint_every,

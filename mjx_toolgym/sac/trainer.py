@@ -25,6 +25,8 @@ from mjx_toolgym.sac.update import (
     LEARN_METRICS,
     LEARNER_FIELDS,
     Optimizers,
+    eval_actor,
+    init_eval_actor,
     make_optimizers,
     sac_gradient_step,
 )
@@ -82,7 +84,12 @@ def jit_epoch(fns: TrainFns, config: TrainConfig, shardings: Any = None) -> Call
 
 @flax.struct.dataclass
 class TrainState:
-    """Everything that changes during training; a plain pytree (jit, vmap and orbax see it)."""
+    """Everything that changes during training; a plain pytree (jit, vmap and orbax see it).
+
+    `eval_actor_params` is the moving average of the actor that is evaluated and exported
+    when `TrainConfig.eval_actor_tau` is on (`update.average_actor`), and None, no leaf at
+    all, when it is off.
+    """
 
     actor_params: Any
     critic_params: Any
@@ -98,6 +105,7 @@ class TrainState:
     key: jax.Array
     env_steps: jax.Array
     grad_steps: jax.Array
+    eval_actor_params: Any = None
 
 
 @flax.struct.dataclass
@@ -182,6 +190,7 @@ def _init(parts: _Parts, key: jax.Array) -> TrainState:
         key=key,
         env_steps=jnp.zeros((), jnp.int32),
         grad_steps=jnp.zeros((), jnp.int32),
+        eval_actor_params=init_eval_actor(config, actor_params),
     )
 
 
@@ -428,12 +437,12 @@ def train(
 
     Returns:
       The final state and the per-epoch metrics (leading axis: epochs), with the held-out
-      evaluation of the final policy under `final_eval`.
+      evaluation of the final policy (`update.eval_actor`) under `final_eval`.
     """
     fns = make_train_fns(config, env, eval_env, input_fn=input_fn)
     state = fns.init(key)
     state, history = jax.lax.scan(lambda s, _: fns.epoch(s), state, None, config.num_epochs)
     history["final_eval"] = fns.evaluate(
-        state.actor_params, state.normalizer, eval_keys(config.eval_episodes)
+        eval_actor(state), state.normalizer, eval_keys(config.eval_episodes)
     )
     return state, history

@@ -1,7 +1,10 @@
 """SAC's update: one gradient step of the critics, the actor and the temperature.
 
 `sac_gradient_step` is the algorithm's maths on one batch (the losses are `sac.losses`');
-`sac.trainer` calls it `grad_steps_per_env_step` times after each step of the envs.
+`sac.trainer` calls it `grad_steps_per_env_step` times after each step of the envs. With
+`TrainConfig.eval_actor_tau` on, each step also moves an exponential moving average of the
+actor (`TrainState.eval_actor_params`), the actor that the held-out evaluation, the
+best-policy selection and the exported policy use (`eval_actor`).
 """
 
 from __future__ import annotations
@@ -29,8 +32,10 @@ LEARNER_FIELDS = (
     "critic_opt",
     "alpha_opt",
     "grad_steps",
+    "eval_actor_params",
 )
-"""The `TrainState` fields that a gradient step changes."""
+"""The `TrainState` fields that a gradient step changes (`eval_actor_params` only when
+`eval_actor_tau` is on; it is None otherwise)."""
 
 
 def target_entropy_at(config: TrainConfig, env_steps: jax.Array) -> jax.Array:
@@ -69,6 +74,36 @@ def make_optimizers(config: TrainConfig) -> Optimizers:
     )
 
 
+def init_eval_actor(config: TrainConfig, actor_params: Any) -> Any:
+    """The averaged actor at the start: the initial actor, or None with `eval_actor_tau` 0.
+
+    None adds no leaf to the train state, so a run without the average carries, compiles and
+    checkpoints what it did before the option.
+    """
+    return actor_params if config.eval_actor_tau > 0 else None
+
+
+def average_actor(config: TrainConfig, averaged: Any, actor_params: Any) -> Any:
+    """`averaged` after one gradient step: `(1 - tau) * averaged + tau * actor_params`.
+
+    `tau` is `config.eval_actor_tau`; with it 0 there is no average (None stays None).
+    """
+    if config.eval_actor_tau == 0:
+        return averaged
+    return losses.polyak_update(averaged, actor_params, config.eval_actor_tau)
+
+
+def eval_actor(state: Any) -> Any:
+    """The actor that is evaluated, selected and exported: the average if the state has one.
+
+    Args:
+      state: a `sac.trainer.TrainState` (or one stacked over seeds); any object with
+        `actor_params` (and, optionally, `eval_actor_params`) will do.
+    """
+    averaged = getattr(state, "eval_actor_params", None)
+    return state.actor_params if averaged is None else averaged
+
+
 def sac_gradient_step(
     config: TrainConfig,
     nets: networks.SACNetworks,
@@ -80,7 +115,8 @@ def sac_gradient_step(
     """One SAC update of the critics, the actor and the temperature on one batch.
 
     Args:
-      config: the run's settings (`discount`, `tau`, `update_order`, the entropy target).
+      config: the run's settings (`discount`, `tau`, `update_order`, the entropy target,
+        `eval_actor_tau`).
       nets: the modules.
       optimizers: their optax transformations.
       state: the train state (`sac.trainer.TrainState`) before the step; its env and
@@ -129,6 +165,7 @@ def sac_gradient_step(
         critic_opt=critic_opt,
         alpha_opt=alpha_opt,
         grad_steps=state.grad_steps + 1,
+        eval_actor_params=average_actor(config, state.eval_actor_params, actor_params),
     )
     metrics = {
         "critic_loss": critic_loss,
