@@ -4,8 +4,10 @@ This module imports neither jax nor mujoco, so a trained policy runs anywhere nu
 The file (`.npz`) holds the actor's dense layers, the normaliser of its inputs, and a JSON
 record of the format version, tool, anchor flag, observation layout, input encoding
 (`features`: the policy maps each observation through `obs.network_inputs` before its
-normaliser; a file without it is "raw"), action scaling, architecture, the task it was
-trained on and package versions.
+normaliser; a file without it is "raw"), the late-learning options of its run
+(`eval_actor_tau`: 0 for the trained actor itself, else the rate of the moving average it
+is; `lr_schedule` and `lr_final_fraction`; a file without them is `OPTIONS_BEFORE_RECORD`),
+action scaling, architecture, the task it was trained on and package versions.
 
 The policies behind the results table ship with the package: `load_pretrained(tool)` loads
 one by name (`results/paper/policies/` in a source checkout, `mjx_toolgym/pretrained/` in
@@ -40,6 +42,14 @@ POLICY_FILE = "policy.npz"
 BEST_POLICY_FILE = "policy_best.npz"
 """Beside a grid seed's `POLICY_FILE`: its actor at the held-out evaluation with the highest
 success so far (held-out instances are disjoint from the protocol's)."""
+OPTIONS_BEFORE_RECORD = {
+    "eval_actor_tau": 0.0,
+    "lr_schedule": "constant",
+    "lr_final_fraction": 0.1,
+}
+"""The late-learning options of a policy file that does not record them: it was written
+before they existed, so its run had their defaults (the trained actor, constant learning
+rates; tests/test_export.py checks these are `TrainConfig`'s defaults)."""
 
 
 class PolicyFileError(ValueError):
@@ -105,6 +115,7 @@ def export_policy(
         "obs_layout": {k: [s.start, s.stop] for k, s in OBS_LAYOUT.items()},
         "features": config.features,
         "input_size": input_size,
+        **{name: getattr(config, name) for name in OPTIONS_BEFORE_RECORD},
         "action_scale": {"pos_m": task.action_scale_pos, "yaw_rad": task.action_scale_yaw},
         "architecture": {
             "hidden": list(config.hidden),
@@ -148,7 +159,8 @@ class NumpyPolicy:
     normaliser and the layers.
 
     Attributes:
-      tool, anchor, observation_size, action_size, features, metadata.
+      tool, anchor, observation_size, action_size, features, eval_actor_tau, lr_schedule,
+      lr_final_fraction, metadata.
     """
 
     def __init__(self, arrays: dict[str, np.ndarray], metadata: dict[str, Any]):
@@ -158,6 +170,10 @@ class NumpyPolicy:
         self.observation_size = metadata["observation_size"]
         self.action_size = metadata["action_size"]
         self.features = metadata.get("features", "raw")
+        before = OPTIONS_BEFORE_RECORD
+        self.eval_actor_tau = metadata.get("eval_actor_tau", before["eval_actor_tau"])
+        self.lr_schedule = metadata.get("lr_schedule", before["lr_schedule"])
+        self.lr_final_fraction = metadata.get("lr_final_fraction", before["lr_final_fraction"])
         count = len([k for k in arrays if k.startswith("kernel_")])
         self._layers = [(arrays[f"kernel_{i}"], arrays[f"bias_{i}"]) for i in range(count)]
         self._mean = arrays["norm_mean"]

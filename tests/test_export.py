@@ -298,3 +298,40 @@ def test_observations_far_outside_the_normaliser_are_clipped_as_in_training(tmp_
     np.testing.assert_allclose(policy(far), np.asarray(expected), atol=1e-5)
     # Clipped: anything beyond 10 standard deviations acts as 10 does.
     np.testing.assert_allclose(policy(far[0]), policy(far[2]), atol=1e-6)
+
+
+def test_the_file_records_the_late_learning_options_and_older_files_read_as_off(tmp_path):
+    from policy_files import write_policy
+
+    from mjx_toolgym.policy import OPTIONS_BEFORE_RECORD
+
+    defaults = run_config.TrainConfig()
+    assert {name: getattr(defaults, name) for name in OPTIONS_BEFORE_RECORD} == (
+        OPTIONS_BEFORE_RECORD
+    )
+    path = write_policy(
+        tmp_path / "policy.npz",
+        "screwdriver",
+        eval_actor_tau=0.005,
+        lr_schedule="linear",
+        lr_final_fraction=0.25,
+    )
+    policy = load_policy(path)
+    recorded = (policy.eval_actor_tau, policy.lr_schedule, policy.lr_final_fraction)
+    assert recorded == (0.005, "linear", 0.25)
+    assert policy.metadata["eval_actor_tau"] == 0.005
+    # A file written before the options were recorded: the trained actor, constant rates.
+    older = tmp_path / "older.npz"
+    with np.load(path) as data:
+        arrays = {k: data[k] for k in data.files}
+    meta = json.loads(arrays["metadata"].tobytes().decode())
+    for name in OPTIONS_BEFORE_RECORD:
+        del meta[name]
+    arrays["metadata"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    np.savez(older, **arrays)
+    policy = load_policy(older)
+    assert (policy.eval_actor_tau, policy.lr_schedule, policy.lr_final_fraction) == (
+        0.0,
+        "constant",
+        0.1,
+    )

@@ -369,7 +369,7 @@ def test_a_run_takes_the_gradient_steps_its_learning_rate_schedule_counts(tiny_t
     assert int(state.grad_steps) == gradient_step_horizon(config) == 16
 
 
-def test_the_run_exports_the_averaged_actor(tmp_path, capsys):
+def test_the_run_exports_the_averaged_actor_and_records_the_options(tmp_path, capsys):
     import time
     import types
 
@@ -392,6 +392,12 @@ def test_the_run_exports_the_averaged_actor(tmp_path, capsys):
     with np.load(tmp_path / "policy.npz") as arrays:
         exported = arrays["kernel_0"]
     np.testing.assert_array_equal(exported, averaged["params"]["MLP_0"]["Dense_0"]["kernel"])
+    policy = load_policy(tmp_path / "policy.npz")
+    assert (policy.eval_actor_tau, policy.lr_schedule, policy.lr_final_fraction) == (
+        0.5,
+        "cosine",
+        0.1,
+    )
 
 
 @pytest.mark.slow  # an epoch with the averaged actor and a decaying learning rate to compile
