@@ -33,7 +33,7 @@ def test_the_horizon_counts_the_gradient_steps_as_the_trainer_takes_them():
 
 def test_constant_is_the_plain_rate_and_the_plain_adam():
     config = make_train_config()
-    assert learning_rate(config, 1e-3) == 1e-3  # a float: the program from before schedules
+    assert learning_rate(config, 1e-3) == 1e-3  # a float: Adam without a schedule
     params = {"w": jnp.zeros(3)}
     optimizers = make_optimizers(config)
     structure = jax.tree_util.tree_structure

@@ -320,7 +320,7 @@ def test_a_corrupt_saved_config_exits_2_and_is_left_alone(tmp_path, capsys):
     assert (run / "config.json").read_text() == "{not json"
 
 
-PRE_OPTION_FIELDS = (
+DEFAULT_FIELDS = (
     "actor_params",
     "critic_params",
     "target_critic_params",
@@ -336,15 +336,16 @@ PRE_OPTION_FIELDS = (
     "env_steps",
     "grad_steps",
 )
-"""The train state's fields before the averaged actor and the learning-rate schedules."""
+"""The train state's fields with the late-curve options off (no averaged actor, constant
+learning rates)."""
 
 
-def test_the_default_train_state_is_the_one_from_before_the_late_learning_options(tiny_train):
+def test_the_default_train_state_carries_nothing_of_the_late_curve_options(tiny_train):
     config, _, init, _ = tiny_train
     shape = jax.eval_shape(init, jax.random.PRNGKey(0))
     assert shape.eval_actor_params is None  # no averaged actor: not a leaf more
     holding = [path[0].name for path, _ in jax.tree_util.tree_leaves_with_path(shape)]
-    assert list(dict.fromkeys(holding)) == list(PRE_OPTION_FIELDS)
+    assert list(dict.fromkeys(holding)) == list(DEFAULT_FIELDS)
     # Constant learning rates: the optimiser states of a plain Adam (no schedule's count).
     structure = jax.tree_util.tree_structure
     for params, opt, rate in (

@@ -1,7 +1,7 @@
 """The learning rates of the actor's and the critics' Adam over a run (`TrainConfig.lr_schedule`).
 
-"constant" hands Adam a plain float, the program every run had before the schedules, so a
-constant run is bit-identical to one from before them. "linear" and "cosine" decay from the
+"constant" hands Adam a plain float: no schedule's count in the optimiser's state, and the
+same program as an Adam without schedules. "linear" and "cosine" decay from the
 configured rate to `lr_final_fraction` of it over the run's gradient steps
 (`gradient_step_horizon`). A schedule reads the count that optax keeps in the optimiser's
 state, so a resumed run, whose checkpoint holds that state, continues where it stopped.

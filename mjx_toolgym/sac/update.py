@@ -78,7 +78,7 @@ def init_eval_actor(config: TrainConfig, actor_params: Any) -> Any:
     """The averaged actor at the start: the initial actor, or None with `eval_actor_tau` 0.
 
     None adds no leaf to the train state, so a run without the average carries, compiles and
-    checkpoints what it did before the option.
+    checkpoints no more than a SAC without it.
     """
     return actor_params if config.eval_actor_tau > 0 else None
 
