@@ -79,6 +79,9 @@ class TrainConfig:
       contact: the tool-screw contact, "soft" or "stiff" (`tasks.CONTACT_SOLIMP`).
       time_limit_s: stop after the epoch that passes this wall time (0: no limit), then
         evaluate, checkpoint and export as at a normal end (CLI only).
+      stop_at_success: stop after the first held-out evaluation whose success rate is at
+        least this (0: off, else in (0, 1]; under a `vmap` over seeds, every seed's), then
+        checkpoint and export as at a normal end (CLI and grid).
       devices: train data-parallel over this many local devices (0: all); num_envs,
         batch_size and buffer_capacity must divide by it (CLI; `train()` runs on one).
       cuda_graphs: which runs of the epoch's GPU kernels XLA records as CUDA graphs
@@ -128,6 +131,7 @@ class TrainConfig:
     moving_grasp: bool = False
     contact: str = "soft"
     time_limit_s: float = 0.0
+    stop_at_success: float = 0.0
     devices: int = 0
     xla_deterministic: bool = False
     impl: str = "jax"
@@ -266,7 +270,7 @@ def _check_learner(config: TrainConfig) -> None:
 
 
 def _check_sizes(config: TrainConfig) -> None:
-    """What must fit in the replay buffer; the time limit."""
+    """What must fit in the replay buffer; when to stop early."""
     if config.batch_size > config.buffer_capacity:
         _fail(
             "batch_size",
@@ -288,6 +292,12 @@ def _check_sizes(config: TrainConfig) -> None:
         )
     if config.time_limit_s < 0:
         _fail("time_limit_s", config.time_limit_s, "must be >= 0 (0: no limit)")
+    if config.stop_at_success != 0.0 and not 0.0 < config.stop_at_success <= 1.0:
+        _fail(
+            "stop_at_success",
+            config.stop_at_success,
+            "must be a held-out success rate in (0, 1], e.g. 0.9, or 0 to train to the end",
+        )
 
 
 def _check_choices(config: TrainConfig) -> None:

@@ -153,6 +153,7 @@ RESUMABLE_SETTINGS = frozenset(
         "checkpoint_every",
         "checkpoint_buffer",
         "time_limit_s",
+        "stop_at_success",
         "xla_deterministic",
         "cuda_graphs",
         "devices",

@@ -6,6 +6,9 @@ checked in milliseconds; the trainers that use it are tested with real epochs el
 
 from __future__ import annotations
 
+import types
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import pytest
@@ -89,6 +92,75 @@ def test_stop_fn_stops_early_and_the_stopping_epoch_is_saved():
     result, calls = _run(num_epochs=10, eval_every=1, checkpoint_every=0, stop_fn=reached)
     assert result.stopped == loop.STOP_CALLBACK and result.epoch == 3
     assert calls["saved"] == [3] and result.eval_metrics == {"eval_success": 0.3}
+
+
+class _Steps(NamedTuple):
+    """The counter's state as `run_config_epochs` reads a train state."""
+
+    env_steps: jax.Array
+
+    @property
+    def actor_params(self):
+        return self.env_steps
+
+    @property
+    def normalizer(self):
+        return None
+
+
+@jax.jit
+def _steps_epoch(state):
+    return _Steps(state.env_steps + 10), {"reward": state.env_steps / 100.0}
+
+
+def _run_config(stop_at_success, num_epochs=10):
+    saved = []
+    manager = types.SimpleNamespace(save=lambda epoch, state, buffer: saved.append(epoch))
+    config = types.SimpleNamespace(
+        num_epochs=num_epochs,
+        eval_every=2,
+        checkpoint_every=0,
+        checkpoint_buffer=False,
+        stop_at_success=stop_at_success,
+    )
+    result = loop.run_config_epochs(
+        _steps_epoch,
+        _Steps(jnp.int32(0)),
+        config,
+        evaluate=lambda actor_params, normalizer, keys: _evaluate(actor_params),
+        held_out=jnp.zeros((4, 2), jnp.uint32),
+        manager=manager,
+        start_epoch=0,
+        progress_fn=lambda report: None,
+        start_time=0.0,
+    )
+    return result, saved
+
+
+def test_stop_at_success_stops_at_the_first_evaluation_reaching_it_and_saves_it():
+    # Evaluations after epochs 2, 4, ...: success 0.2, then 0.4 >= 0.3.
+    result, saved = _run_config(stop_at_success=0.3)
+    assert result.stopped == loop.STOP_THRESHOLD and result.epoch == 4 and saved == [4]
+    assert result.reached.epoch == 4 and int(result.reached.env_steps) == 40
+    assert float(result.reached.eval_success) == pytest.approx(0.4)
+    assert result.reached.wall_s > 0 and result.eval_metrics == {"eval_success": 0.4}
+
+
+def test_stop_at_success_off_or_never_reached_trains_to_the_end():
+    for threshold in (0.0, 1.0):
+        result, saved = _run_config(stop_at_success=threshold, num_epochs=6)
+        assert result.stopped == loop.STOP_DONE and result.reached is None
+        assert result.epoch == 6 and saved == [6]
+
+
+def test_success_reached_needs_an_evaluation_and_every_seed():
+    def report(evaluated, success):
+        return loop.EpochReport(1, 2, None, {"eval_success": success}, evaluated, 0, 0, True, False)
+
+    assert loop.success_reached(report(True, 0.5), 0.5)
+    assert not loop.success_reached(report(False, 0.9), 0.5)
+    assert not loop.success_reached(report(True, jnp.array([0.9, 0.4])), 0.5)
+    assert loop.success_reached(report(True, jnp.array([0.9, 0.5])), 0.5)
 
 
 def test_divergence_raises_before_anything_of_that_epoch_is_saved_or_reported():

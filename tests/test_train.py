@@ -216,6 +216,7 @@ def test_eval_keys_are_fixed_and_held_out():
         (["--target-entropy-per-dim", "nan"], "--target-entropy-per-dim=nan: must be a finite"),
         (["--time-limit-s", "nan"], "--time-limit-s=nan"),
         (["--total-steps", str(2**32)], "--total-steps=4294967296: must be at most"),
+        (["--stop-at-success", "2"], "--stop-at-success=2.0: must be a held-out success rate"),
     ],
 )
 def test_bad_values_exit_2(tmp_path, capsys, flags, message):
@@ -285,7 +286,9 @@ def test_resume_takes_the_saved_settings_and_flags_over_them(tmp_path):
 
     run = tmp_path / "run"
     run.mkdir()
-    saved = run_config.make_train_config(num_envs=4, total_steps=80, hidden=(16, 16), seed=3)
+    saved = run_config.make_train_config(
+        num_envs=4, total_steps=80, hidden=(16, 16), seed=3, stop_at_success=0.9
+    )
     record = {"config": {**dataclasses.asdict(saved), "hidden": [16, 16]}}
     del record["config"]["contact"]  # written before the option: the contact it had then
     (run / "config.json").write_text(json.dumps(record))
@@ -295,6 +298,24 @@ def test_resume_takes_the_saved_settings_and_flags_over_them(tmp_path):
     assert config == dataclasses.replace(saved, contact=CONTACT_BEFORE_OPTION, total_steps=160)
     fresh, *_ = parse_args(["--run-dir", str(run)])  # not a resume: the defaults
     assert fresh.num_envs == run_config.TrainConfig().num_envs
+
+
+@pytest.mark.parametrize("value", [0, 0.0, 0.25, 1, 1.0])
+def test_stop_at_success_is_off_or_a_success_rate(value):
+    assert run_config.make_train_config(stop_at_success=value).stop_at_success == value
+
+
+@pytest.mark.parametrize("value", [-0.1, 1.5, float("nan")])
+def test_stop_at_success_refuses_what_is_no_success_rate(value):
+    with pytest.raises(ValueError, match=rf"^stop_at_success={value!r}: must be"):
+        run_config.make_train_config(stop_at_success=value)
+
+
+def test_a_resumed_run_may_change_its_stop_at_success():
+    from mjx_toolgym.runs import config_record, first_changed_setting
+
+    saved = config_record(run_config.make_train_config())
+    assert first_changed_setting(saved, run_config.make_train_config(stop_at_success=0.9)) is None
 
 
 def test_a_run_that_will_not_learn_is_warned_about():

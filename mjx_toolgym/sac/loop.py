@@ -20,6 +20,7 @@ import numpy as np
 STOP_DONE = "done"
 STOP_TIME = "time"
 STOP_CALLBACK = "callback"
+STOP_THRESHOLD = "threshold"
 
 
 class TrainingDiverged(RuntimeError):
@@ -47,7 +48,8 @@ class EpochReport:
       metrics: the epoch's metrics on the host (numpy scalars, or arrays over seeds), with
         the held-out evaluation's (`eval_*`) merged in when `evaluated`.
       evaluated: whether the held-out evaluation ran after this epoch.
-      epoch_s: the epoch's own wall time (the first one's holds the compile).
+      epoch_s: the epoch's own wall time (the first one's holds the compile, unless the
+        caller compiled `epoch_fn` ahead of time).
       wall_s: wall time since `start_time`.
       first: the first epoch this loop ran.
       last: the loop stops after this epoch (the run's end, its time limit, or a callback).
@@ -65,6 +67,23 @@ class EpochReport:
 
 
 @dataclasses.dataclass(frozen=True)
+class ThresholdReached:
+    """The held-out evaluation at which a run's success first reached its threshold.
+
+    Attributes:
+      epoch: the epoch after which that evaluation ran.
+      wall_s: wall time since the loop's `start_time`, that evaluation included.
+      env_steps: the train state's env steps then (an array over seeds under `vmap`).
+      eval_success: that evaluation's success rate (an array over seeds under `vmap`).
+    """
+
+    epoch: int
+    wall_s: float
+    env_steps: Any
+    eval_success: Any
+
+
+@dataclasses.dataclass(frozen=True)
 class LoopResult:
     """How the loop ended.
 
@@ -72,17 +91,28 @@ class LoopResult:
       state: the final train state.
       epoch: the last epoch run (the start epoch if none ran).
       eval_metrics: the latest held-out evaluation's metrics ({} if none ran).
-      stopped: `STOP_DONE` (all epochs ran), `STOP_TIME` (time limit) or `STOP_CALLBACK`.
+      stopped: `STOP_DONE` (all epochs ran), `STOP_TIME` (time limit), `STOP_CALLBACK`, or
+        `STOP_THRESHOLD` (`run_config_epochs`: the config's `stop_at_success` was reached).
+      reached: when the success threshold was reached (`run_config_epochs`); None if it
+        was not, or there was none.
     """
 
     state: Any
     epoch: int
     eval_metrics: dict[str, Any]
     stopped: str
+    reached: ThresholdReached | None = None
 
 
 def _due(epoch: int, every: int) -> bool:
     return bool(every) and epoch % every == 0
+
+
+def success_reached(report: EpochReport, threshold: float) -> bool:
+    """Whether the epoch's held-out evaluation reached `threshold` (every seed's, under vmap)."""
+    if not report.evaluated:
+        return False
+    return bool(np.all(np.asarray(report.metrics["eval_success"]) >= threshold))
 
 
 def run_epochs(
@@ -187,6 +217,11 @@ def run_config_epochs(
 ) -> LoopResult:
     """`run_epochs` on a training config's schedule, as the train command and the grid run it.
 
+    With `config.stop_at_success` set, the loop stops after the first held-out evaluation
+    that reaches it (every seed's, for the grid), saving that epoch as its last; the result
+    then says `STOP_THRESHOLD` and when (`reached`), whatever else would have ended the loop
+    at that epoch.
+
     Args:
       epoch_fn: the jitted epoch.
       state: the train state to start from.
@@ -200,7 +235,22 @@ def run_config_epochs(
     """
     from mjx_toolgym.sac.trainer import nonfinite_metrics
 
-    return run_epochs(
+    reached: list[ThresholdReached] = []
+
+    def stop_at_success(report: EpochReport) -> bool:
+        if not success_reached(report, config.stop_at_success):
+            return False
+        reached.append(
+            ThresholdReached(
+                epoch=report.epoch,
+                wall_s=report.wall_s,
+                env_steps=jax.device_get(report.state.env_steps),
+                eval_success=report.metrics["eval_success"],
+            )
+        )
+        return True
+
+    result = run_epochs(
         epoch_fn,
         state,
         num_epochs=config.num_epochs,
@@ -210,10 +260,14 @@ def run_config_epochs(
         save_fn=lambda epoch, s: manager.save(epoch, s, config.checkpoint_buffer),
         checkpoint_every=config.checkpoint_every,
         progress_fn=progress_fn,
+        stop_fn=stop_at_success if config.stop_at_success else None,
         time_limit_s=time_limit_s,
         start_time=start_time,
         nonfinite_fn=nonfinite_metrics,
     )
+    if not reached:
+        return result
+    return dataclasses.replace(result, stopped=STOP_THRESHOLD, reached=reached[0])
 
 
 def host_floats(metrics: dict[str, Any]) -> dict[str, float]:
