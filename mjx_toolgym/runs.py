@@ -211,6 +211,36 @@ def check_resumable(run_dir: Path, config: TrainConfig) -> CheckpointManager:
     return manager
 
 
+def restore_run(
+    manager: CheckpointManager, state: Any, config: TrainConfig, shardings: Any
+) -> tuple[Any, int, str]:
+    """A resumed run's state from its newest loadable checkpoint, placed on `shardings`.
+
+    Args:
+      manager: the run's `CheckpointManager` (`check_resumable`'s).
+      state: a train state of the run's shapes (its fresh `init`) to restore into.
+      config: the run's settings (`checkpoint_buffer`: whether the buffer is restored).
+      shardings: the train state's shardings on the run's mesh.
+
+    Returns:
+      The state, its epoch, and a line saying what was restored.
+
+    Raises:
+      UsageError: no checkpoint could be loaded; the message says what to do instead.
+    """
+    import jax
+
+    from mjx_toolgym.sac import checkpoint
+
+    try:
+        state, start_epoch, note = manager.restore_latest(state, config.checkpoint_buffer)
+    except checkpoint.NoCheckpointError as err:
+        raise UsageError(f"--resume: {err}; start without --resume") from err
+    except ValueError as err:
+        raise UsageError(f"--resume: {err}; start a new --run-dir") from err
+    return jax.device_put(state, shardings), start_epoch, note
+
+
 def record_resume(run_dir: Path, config: TrainConfig, from_epoch: int, device: str) -> None:
     """Brings the run's config file up to the resumed run's settings.
 

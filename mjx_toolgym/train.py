@@ -4,7 +4,8 @@ With no arguments it trains the normal wrench on the CPU with a small batch (min
 progress, and ends with the held-out success rate and where the run was saved. Settings come
 from `TrainConfig`'s defaults, then a TOML file (`--config train/paper.toml`), then flags.
 Bad input gets one line on stderr naming the setting, the value and the fix, and exit code 2;
-nothing already saved is touched.
+nothing already saved is touched. `--precompile` builds and compiles a run's programs into
+JAX's persistent compilation cache and exits, so that the run itself starts training at once.
 """
 
 from __future__ import annotations
@@ -28,9 +29,10 @@ from mjx_toolgym._cli import (
 )
 from mjx_toolgym.config import TrainConfig, make_train_config
 from mjx_toolgym.policy import export_policy
+from mjx_toolgym.train_progress import Progress, compile_note, format_duration, stop_record
 
 PROG = "python -m mjx_toolgym.train"
-CLI_ONLY = ("run_dir", "resume", "config")
+CLI_ONLY = ("run_dir", "resume", "config", "precompile")
 
 
 def configs_dir() -> Path:
@@ -87,6 +89,13 @@ def build_parser(defaults: TrainConfig):
     parser.add_argument("--config", help="TOML file (or packaged name, e.g. 'paper') of settings")
     parser.add_argument("--run-dir", help="where to save the run (default runs/<tool>_..._s<seed>)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --run-dir")
+    parser.add_argument(
+        "--precompile",
+        action="store_true",
+        help="compile the run's programs into JAX's persistent compilation cache "
+        "(JAX_COMPILATION_CACHE_DIR, default ~/.cache/mjx_toolgym/jax), print the compile "
+        "times and exit, writing no run folder; the run then loads them from the cache",
+    )
     for field in dataclasses.fields(TrainConfig):
         value = getattr(defaults, field.name)
         help_text = docs.get(field.name, "")
@@ -159,7 +168,8 @@ def parse_args(argv: Sequence[str]) -> tuple[TrainConfig, Path, bool, dict[str, 
             pass  # a record this version refuses: check_run_dir names the differing setting
         else:
             config, args = _config_from_flags(resumed_defaults, argv)
-    return config, run_dir, args.resume, {"config_file": known.config}
+    extra = {"config_file": known.config, "precompile": args.precompile}
+    return config, run_dir, args.resume, extra
 
 
 def _config_from_flags(defaults: TrainConfig, argv: Sequence[str]) -> tuple[TrainConfig, Any]:
@@ -264,49 +274,89 @@ def no_learning_warning(config: TrainConfig, buffered: int, epochs_left: int) ->
     )
 
 
-def _format_duration(seconds: float) -> str:
-    seconds = max(0, int(seconds))
-    if seconds >= 3600:
-        return f"{seconds // 3600}h{seconds % 3600 // 60:02d}m"
-    return f"{seconds // 60}m{seconds % 60:02d}s"
-
-
-def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any]) -> dict[str, Any]:
-    """Trains `config` into `run_dir`; returns the final held-out evaluation."""
-    if config.xla_deterministic:
-        _request_deterministic_ops()
-    import jax
-
-    from mjx_toolgym.sac import checkpoint, loop, parallel
-    from mjx_toolgym.sac.logger import MetricsLogger
-    from mjx_toolgym.sac.trainer import eval_keys
-    from mjx_toolgym.training import jit_train_fns
+def _start_jax(config: TrainConfig) -> Any:
+    """The compile cache and the mesh of `config` (distributed JAX first)."""
+    from mjx_toolgym.sac import parallel
 
     enable_compile_cache()
-    runs.check_run_dir(run_dir, config, resume)
-    # On --resume, before any build: the train step's compile would take minutes for nothing.
-    resumed_manager = runs.check_resumable(run_dir, config) if resume else None
     parallel.maybe_initialize_distributed()
     try:
         mesh = parallel.make_mesh(config.devices)
         parallel.check_mesh_fits(config, mesh.size)
     except ValueError as err:
         raise UsageError(str(err)) from err
+    return mesh
+
+
+def precompile(config: TrainConfig) -> dict[str, float]:
+    """Compiles the programs of a run of `config` into JAX's persistent compilation cache.
+
+    The same programs as `run` compiles (`training.lowerings`: init, epoch, held-out
+    evaluation), side by side; nothing is run and no run folder is written.
+
+    Returns:
+      Each program's seconds (lowering and compile, or the cache's load).
+    """
+    import jax
+
+    from mjx_toolgym import training
+    from mjx_toolgym.sac.trainer import eval_keys
+
+    _request_deterministic_ops(config)
+    mesh = _start_jax(config)
+    cache = enable_compile_cache()
+    print(f"compiling the run's programs with XLA into {cache}...", flush=True)
+    tick = time.perf_counter()
+    programs = training.jit_train_fns(config, mesh)
+    lower_fns = training.lowerings(
+        programs, jax.random.PRNGKey(config.seed), eval_keys(config.eval_episodes)
+    )
+    _, compile_s = training.compiled_programs(training.compile_ahead(lower_fns))
+    print(
+        f"compiled in {time.perf_counter() - tick:.1f} s ({compile_note(compile_s)}, side by "
+        "side); a run of these settings loads them from the cache",
+        flush=True,
+    )
+    return compile_s
+
+
+def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any]) -> dict[str, Any]:
+    """Trains `config` into `run_dir`; returns the final held-out evaluation."""
+    _request_deterministic_ops(config)
+    import jax
+
+    from mjx_toolgym import training
+    from mjx_toolgym.sac import checkpoint, loop
+    from mjx_toolgym.sac.logger import MetricsLogger
+    from mjx_toolgym.sac.trainer import eval_keys
+
+    runs.check_run_dir(run_dir, config, resume)
+    # On --resume, before any build: the train step's compile would take minutes for nothing.
+    resumed_manager = runs.check_resumable(run_dir, config) if resume else None
+    mesh = _start_jax(config)
     device = jax.devices()[0]
     device_name = f"{device.platform} ({device.device_kind})"
-    programs = jit_train_fns(config, mesh)
+    programs = training.jit_train_fns(config, mesh)
     check_memory(config, programs.fns, device, mesh.size, programs.state_shape.env_state)
-    shardings, epoch_fn, evaluate_fn = programs.shardings, programs.epoch, programs.evaluate
     held_out = eval_keys(config.eval_episodes)
     # A new run's folder is made only once every check before the build has passed.
     manager = resumed_manager or checkpoint.CheckpointManager(runs.checkpoints_dir(run_dir))
 
-    print("compiling the training step with XLA (a minute or two on a CPU)...", flush=True)
+    print(
+        "compiling the training epoch and the held-out evaluation with XLA, side by side "
+        "(a minute or two on a CPU)...",
+        flush=True,
+    )
     start_time = time.perf_counter()
-    state = programs.init(jax.random.PRNGKey(config.seed))
+    key = jax.random.PRNGKey(config.seed)
+    # The programs compile side by side, the epoch and the evaluation on while init runs, so
+    # neither the first epoch nor the first evaluation waits for a compile of its own.
+    compiling = training.compile_ahead(training.lowerings(programs, key, held_out))
+    state = compiling["init"].result()[0](key)
     start_epoch = 0
     if resume:
-        state, start_epoch = _restore(manager, state, config, shardings)
+        state, start_epoch, note = runs.restore_run(manager, state, config, programs.shardings)
+        print(note, flush=True)
         runs.record_resume(run_dir, config, start_epoch, device_name)
     else:
         runs.write_new_record(run_dir, config, extra.get("config_file"), device_name)
@@ -314,13 +364,14 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
     warning = no_learning_warning(config, int(state.replay.size), config.num_epochs - start_epoch)
     if warning:
         print(warning, file=sys.stderr, flush=True)
-    progress = _Progress(config, logger, start_time)
+    compiled, compile_s = training.compiled_programs(compiling)
+    progress = Progress(config, logger, start_time, compile_s)
     try:
         result = loop.run_config_epochs(
-            epoch_fn,
+            compiled["epoch"],
             state,
             config,
-            evaluate=evaluate_fn,
+            evaluate=compiled["evaluate"],
             held_out=held_out,
             manager=manager,
             start_epoch=start_epoch,
@@ -341,87 +392,30 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
         logger.close()
     if result.stopped == loop.STOP_TIME:
         print(f"time limit of {config.time_limit_s:.0f} s reached; stopping", flush=True)
-    return _finish(config, run_dir, result, start_time)
+    if result.stopped == loop.STOP_THRESHOLD:
+        print(
+            f"held-out success {float(result.reached.eval_success):.1%} reached "
+            f"--stop-at-success {config.stop_at_success:g} after epoch {result.epoch}, "
+            f"{int(result.reached.env_steps):,} env steps, "
+            f"{format_duration(result.reached.wall_s)}; stopping",
+            flush=True,
+        )
+    return _finish(config, run_dir, result, start_time, compile_s)
 
 
-def _restore(manager: Any, state: Any, config: TrainConfig, shardings: Any) -> tuple[Any, int]:
-    """The resumed run's state and epoch from its newest loadable checkpoint."""
-    import jax
+def _finish(
+    config: TrainConfig,
+    run_dir: Path,
+    result: Any,
+    start_time: float,
+    compile_s: dict[str, float],
+) -> dict[str, Any]:
+    """Exports the final policy, writes `final_eval.json` and prints the summary line.
 
-    from mjx_toolgym.sac import checkpoint
-
-    try:
-        state, start_epoch, note = manager.restore_latest(state, config.checkpoint_buffer)
-    except checkpoint.NoCheckpointError as err:
-        raise UsageError(f"--resume: {err}; start without --resume") from err
-    except ValueError as err:
-        raise UsageError(f"--resume: {err}; start a new --run-dir") from err
-    print(note, flush=True)
-    return jax.device_put(state, shardings), start_epoch
-
-
-class _Progress:
-    """The loop's progress callback: one metrics row and one printed line per epoch.
-
-    Two rates: `steps_per_s`, the mean since the first epoch with the held-out evaluations
-    and checkpoints between epochs in it (what the ETA extrapolates), and
-    `epoch_steps_per_s`, this epoch's training alone (the first one's holds the compile).
+    The summary holds the final evaluation, the env steps and wall seconds, why the run
+    stopped and when it reached `stop_at_success` (`train_progress.stop_record`), and each
+    ahead-of-time program's compile seconds (`compile_s`).
     """
-
-    def __init__(self, config: TrainConfig, logger: Any, start_time: float):
-        self.config, self.logger, self.start_time = config, logger, start_time
-        self.steps_per_epoch = config.num_envs * config.steps_per_epoch
-        self.loop_start: float | None = None
-        self.timed_steps = 0
-
-    def __call__(self, report: Any) -> None:
-        from mjx_toolgym.sac.loop import host_floats
-
-        now = time.perf_counter()
-        if self.loop_start is None:
-            print(f"compiled in {now - self.start_time:.0f} s; training", flush=True)
-            self.loop_start = now
-        else:
-            self.timed_steps += self.steps_per_epoch
-        metrics = host_floats(report.metrics)
-        epoch_rate = self.steps_per_epoch / report.epoch_s
-        timed = self.timed_steps
-        rate = timed / (now - self.loop_start) if timed else epoch_rate
-        metrics.update(
-            {
-                "env_steps": int(report.state.env_steps),
-                "grad_steps": int(report.state.grad_steps),
-                "steps_per_s": rate,
-                "epoch_steps_per_s": epoch_rate,
-                "wall_s": now - self.start_time,
-            }
-        )
-        self.logger.log(report.epoch, metrics)
-        print(self._line(report, metrics, rate), flush=True)
-
-    def _line(self, report: Any, metrics: dict[str, float], rate: float) -> str:
-        if metrics["episodes"]:
-            episode_part = (
-                f"return {metrics['episode_return']:8.2f} | success "
-                f"{metrics['episode_success']:5.1%}"
-            )
-        else:  # no episode ended in this epoch: nothing to average
-            episode_part = "return       -- | success    --"
-        timed = self.timed_steps
-        epoch_rate = f"{metrics['epoch_steps_per_s']:>8,.0f}" if timed else "      --"
-        line = (
-            f"[{report.epoch:>4}/{report.num_epochs}] steps {metrics['env_steps']:>10,} | "
-            f"{epoch_rate} steps/s | {episode_part}"
-        )
-        if "eval_success" in metrics:
-            line += f" | held-out {metrics['eval_success']:5.1%}"
-        # The first epoch's time holds the compile: no rate to extrapolate from yet.
-        eta = (report.num_epochs - report.epoch) * self.steps_per_epoch / max(rate, 1e-9)
-        return line + f" | ETA {_format_duration(eta) if timed else '--'}"
-
-
-def _finish(config: TrainConfig, run_dir: Path, result: Any, start_time: float) -> dict[str, Any]:
-    """Exports the final policy, writes `final_eval.json` and prints the summary line."""
     from mjx_toolgym.sac.loop import host_floats
 
     state = result.state
@@ -437,6 +431,8 @@ def _finish(config: TrainConfig, run_dir: Path, result: Any, start_time: float) 
         **eval_metrics,
         "env_steps": int(state.env_steps),
         "wall_s": time.perf_counter() - start_time,
+        **stop_record(config, result),
+        "compile_s": compile_s,
     }
     runs.write_final_eval(run_dir, summary)
     print(
@@ -445,7 +441,7 @@ def _finish(config: TrainConfig, run_dir: Path, result: Any, start_time: float) 
         f"{eval_metrics.get('eval_pos_error', 0) * 1000:.1f} mm, yaw error "
         f"{eval_metrics.get('eval_yaw_error', 0) * 57.2958:.1f} deg) after "
         f"{int(state.env_steps):,} env steps ({int(state.grad_steps):,} gradient steps) in "
-        f"{_format_duration(summary['wall_s'])}; "
+        f"{format_duration(summary['wall_s'])}; "
         f"run saved in {run_dir}, policy in {policy_path}",
         flush=True,
     )
@@ -459,12 +455,14 @@ def _finish(config: TrainConfig, run_dir: Path, result: Any, start_time: float) 
     return summary
 
 
-def _request_deterministic_ops() -> None:
-    """Asks XLA for deterministic GPU kernels (no-op on the CPU, which is deterministic).
+def _request_deterministic_ops(config: TrainConfig) -> None:
+    """With `xla_deterministic`, asks XLA for deterministic GPU kernels (the CPU is already).
 
     XLA reads XLA_FLAGS when the backend starts, so this must run before jax's first use in
     the process; if the backend is already up, a warning says the flag could not apply.
     """
+    if not config.xla_deterministic:
+        return
     flag = "--xla_gpu_deterministic_ops=true"
     if flag not in os.environ.get("XLA_FLAGS", ""):
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + flag).strip()
@@ -482,7 +480,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     try:
         config, run_dir, resume, extra = parse_args(argv)
-        run(config, run_dir, resume, extra)
+        if extra["precompile"]:
+            precompile(config)
+        else:
+            run(config, run_dir, resume, extra)
     except UsageError as err:
         print_error(PROG, err)
         return 2

@@ -8,7 +8,9 @@ into the encoding its networks see the observations in (`obs.network_inputs` of
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
+import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -91,6 +93,82 @@ def jit_train_fns(config: TrainConfig, mesh: Any) -> JittedTrainFns:
         init=jax.jit(fns.init, out_shardings=shardings),
         epoch=trainer.jit_epoch(fns, config, shardings),
         evaluate=jax.jit(fns.evaluate),
+    )
+
+
+def lowerings(
+    programs: JittedTrainFns, key: jax.Array, held_out: jax.Array
+) -> dict[str, Callable[[], jax.stages.Lowered]]:
+    """Each of a run's programs lowered on the arguments the run will call it with.
+
+    The epoch's state and the evaluation's parameters are abstract (`state_shape` on
+    `shardings`, as `init` places them), so nothing need run first; `key` and `held_out` are
+    the run's own, uncommitted as the run passes them. The programs are then the ones a call
+    would have compiled: the same XLA programs (and so the same persistent-cache entries),
+    donation and shardings. Lower them in this order (init, epoch, evaluate), the order a
+    run calls them in: an XLA program's text, and so its cache entry, can depend on what
+    was traced before it.
+
+    Args:
+      programs: `jit_train_fns`'s.
+      key: the key `init` is called with.
+      held_out: the held-out evaluation keys (`trainer.eval_keys`).
+
+    Returns:
+      name ("init", "epoch", "evaluate") -> a function that lowers that program.
+    """
+    state = jax.tree_util.tree_map(
+        lambda leaf, sharding: jax.ShapeDtypeStruct(leaf.shape, leaf.dtype, sharding=sharding),
+        programs.state_shape,
+        programs.shardings,
+    )
+    return {
+        "init": lambda: programs.init.lower(key),
+        "epoch": lambda: programs.epoch.lower(state),
+        "evaluate": lambda: programs.evaluate.lower(state.actor_params, state.normalizer, held_out),
+    }
+
+
+def _timed_compile(lowered: jax.stages.Lowered, lower_s: float) -> tuple[Any, float]:
+    """The compiled program and its seconds, lowering included."""
+    tick = time.perf_counter()
+    return lowered.compile(), lower_s + time.perf_counter() - tick
+
+
+def compile_ahead(
+    lower_fns: dict[str, Callable[[], jax.stages.Lowered]],
+) -> dict[str, concurrent.futures.Future]:
+    """Starts compiling every program of `lower_fns` at once, each in a thread of its own.
+
+    Each is traced and lowered here, one after the other (tracing is Python, under the
+    GIL), and compiled in its thread (XLA releases the GIL), so the compiles overlap each
+    other and whatever the caller does meanwhile. A compile that JAX's persistent cache
+    holds is loaded from it instead.
+
+    Args:
+      lower_fns: name -> a function that returns the program's `jax.stages.Lowered`.
+
+    Returns:
+      name -> a future of (the compiled program, its seconds: lowering and compile).
+    """
+    pool = concurrent.futures.ThreadPoolExecutor(
+        max_workers=len(lower_fns), thread_name_prefix="compile"
+    )
+    futures = {}
+    for name, lower in lower_fns.items():
+        tick = time.perf_counter()
+        lowered = lower()
+        futures[name] = pool.submit(_timed_compile, lowered, time.perf_counter() - tick)
+    pool.shutdown(wait=False)  # its threads end with their compiles
+    return futures
+
+
+def compiled_programs(futures: dict[str, concurrent.futures.Future]) -> tuple[dict, dict]:
+    """Waits for `compile_ahead`'s compiles: (name -> compiled program, name -> seconds)."""
+    done = {name: future.result() for name, future in futures.items()}
+    return (
+        {name: compiled for name, (compiled, _) in done.items()},
+        {name: seconds for name, (_, seconds) in done.items()},
     )
 
 

@@ -1,10 +1,13 @@
 """The trainer and the `python -m mjx_toolgym.train` CLI: compile once, pure train(), errors,
 kill and resume."""
 
+import collections
 import dataclasses
 import importlib.util
 import json
 import subprocess
+import types
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -316,6 +319,49 @@ def test_a_resumed_run_may_change_its_stop_at_success():
 
     saved = config_record(run_config.make_train_config())
     assert first_changed_setting(saved, run_config.make_train_config(stop_at_success=0.9)) is None
+
+
+def test_the_summary_says_why_the_run_stopped_and_when_it_reached_its_threshold():
+    from mjx_toolgym.sac import loop
+    from mjx_toolgym.train_progress import stop_record
+
+    reached = loop.ThresholdReached(epoch=3, wall_s=12.5, env_steps=np.int32(600), eval_success=1.0)
+    result = types.SimpleNamespace(stopped=loop.STOP_THRESHOLD, reached=reached)
+    config = run_config.make_train_config(stop_at_success=0.9)
+    assert stop_record(config, result) == {
+        "stopped": "threshold",
+        "stop_at_success": 0.9,
+        "threshold_s": 12.5,
+        "env_steps_at_threshold": 600,
+    }
+    never = types.SimpleNamespace(stopped=loop.STOP_TIME, reached=None)
+    assert stop_record(config, never)["threshold_s"] is None
+    assert stop_record(run_config.make_train_config(), never) == {"stopped": "time"}
+
+
+@pytest.mark.slow  # about 40 s of CPU: tracing the three programs again, XLA's work cached
+def test_precompile_compiles_the_runs_programs_into_the_cache_and_writes_no_run(
+    tiny_train, tmp_path, capsys
+):
+    """`--precompile` compiles the programs a run of the same settings compiles: the
+    fixture's init and epoch (the CLI's own, `training.jit_train_fns`) are in the
+    persistent cache, and the precompile finds them there (so a run finds the precompile's)."""
+    events = collections.Counter()
+
+    def count(name, **kwargs):
+        events[name] += 1
+
+    jax.monitoring.register_event_listener(count)
+    try:
+        assert main(["--precompile", *TINY_FLAGS, "--run-dir", str(tmp_path / "run")]) == 0
+    finally:
+        jax.monitoring.unregister_event_listener(count)
+    out = capsys.readouterr().out
+    assert "compiled in" in out and "side by side" in out, out
+    assert all(f"{name} " in out for name in ("init", "epoch", "evaluate")), out
+    assert events["/jax/compilation_cache/cache_hits"] >= 2, events
+    assert any(Path(jax.config.jax_compilation_cache_dir).iterdir())
+    assert not (tmp_path / "run").exists() and not any(tmp_path.iterdir())
 
 
 def test_a_run_that_will_not_learn_is_warned_about():
