@@ -105,9 +105,8 @@ def lowerings(
     `shardings`, as `init` places them), so nothing need run first; `key` and `held_out` are
     the run's own, uncommitted as the run passes them. The programs are then the ones a call
     would have compiled: the same XLA programs (and so the same persistent-cache entries),
-    donation and shardings. Lower them in this order (init, epoch, evaluate), the order a
-    run calls them in: an XLA program's text, and so its cache entry, can depend on what
-    was traced before it.
+    donation and shardings. Lowered on the bare shapes instead, the epoch's XLA text
+    differs from a call's (not in what it computes), and so does its cache entry.
 
     Args:
       programs: `jit_train_fns`'s.
