@@ -1,10 +1,13 @@
 """The trainer and the `python -m mjx_toolgym.train` CLI: compile once, pure train(), errors,
 kill and resume."""
 
+import collections
 import dataclasses
 import importlib.util
 import json
 import subprocess
+import types
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -215,6 +218,7 @@ def test_eval_keys_are_fixed_and_held_out():
         (["--eval-actor-tau", "2"], "--eval-actor-tau=2.0: must be 0 (evaluate the trained"),
         (["--lr-schedule", "step"], "--lr-schedule='step': choose one of constant, linear"),
         (["--lr-final-fraction", "-1"], "--lr-final-fraction=-1.0: must be in [0, 1]"),
+        (["--stop-at-success", "2"], "--stop-at-success=2.0: must be a held-out success rate"),
     ],
 )
 def test_bad_values_exit_2(tmp_path, capsys, flags, message):
@@ -284,7 +288,9 @@ def test_resume_takes_the_saved_settings_and_flags_over_them(tmp_path):
 
     run = tmp_path / "run"
     run.mkdir()
-    saved = run_config.make_train_config(num_envs=4, total_steps=80, hidden=(16, 16), seed=3)
+    saved = run_config.make_train_config(
+        num_envs=4, total_steps=80, hidden=(16, 16), seed=3, stop_at_success=0.9
+    )
     record = {"config": {**dataclasses.asdict(saved), "hidden": [16, 16]}}
     del record["config"]["contact"]  # written before the option: the contact it had then
     (run / "config.json").write_text(json.dumps(record))
@@ -294,6 +300,67 @@ def test_resume_takes_the_saved_settings_and_flags_over_them(tmp_path):
     assert config == dataclasses.replace(saved, contact=CONTACT_BEFORE_OPTION, total_steps=160)
     fresh, *_ = parse_args(["--run-dir", str(run)])  # not a resume: the defaults
     assert fresh.num_envs == run_config.TrainConfig().num_envs
+
+
+@pytest.mark.parametrize("value", [0, 0.0, 0.25, 1, 1.0])
+def test_stop_at_success_is_off_or_a_success_rate(value):
+    assert run_config.make_train_config(stop_at_success=value).stop_at_success == value
+
+
+@pytest.mark.parametrize("value", [-0.1, 1.5, float("nan")])
+def test_stop_at_success_refuses_what_is_no_success_rate(value):
+    with pytest.raises(ValueError, match=rf"^stop_at_success={value!r}: must be"):
+        run_config.make_train_config(stop_at_success=value)
+
+
+def test_a_resumed_run_may_change_its_stop_at_success():
+    from mjx_toolgym.runs import config_record, first_changed_setting
+
+    saved = config_record(run_config.make_train_config())
+    assert first_changed_setting(saved, run_config.make_train_config(stop_at_success=0.9)) is None
+
+
+def test_the_summary_says_why_the_run_stopped_and_when_it_reached_its_threshold():
+    from mjx_toolgym.sac import loop
+    from mjx_toolgym.train_progress import stop_record
+
+    reached = loop.ThresholdReached(epoch=3, wall_s=12.5, env_steps=np.int32(600), eval_success=1.0)
+    result = types.SimpleNamespace(stopped=loop.STOP_THRESHOLD, reached=reached)
+    config = run_config.make_train_config(stop_at_success=0.9)
+    assert stop_record(config, result) == {
+        "stopped": "threshold",
+        "stop_at_success": 0.9,
+        "threshold_s": 12.5,
+        "env_steps_at_threshold": 600,
+    }
+    never = types.SimpleNamespace(stopped=loop.STOP_TIME, reached=None)
+    assert stop_record(config, never)["threshold_s"] is None
+    assert stop_record(run_config.make_train_config(), never) == {"stopped": "time"}
+
+
+@pytest.mark.slow  # about 40 s of CPU: tracing the three programs again, XLA's work cached
+def test_precompile_compiles_the_runs_programs_into_the_cache_and_writes_no_run(
+    tiny_train, tmp_path, capsys
+):
+    """`--precompile` compiles the programs a run of the same settings compiles: the
+    fixture's init and epoch (the CLI's own, `training.jit_train_fns`) are in the
+    persistent cache, and the precompile finds them there (so a run finds the precompile's)."""
+    events = collections.Counter()
+
+    def count(name, **kwargs):
+        events[name] += 1
+
+    jax.monitoring.register_event_listener(count)
+    try:
+        assert main(["--precompile", *TINY_FLAGS, "--run-dir", str(tmp_path / "run")]) == 0
+    finally:
+        jax.monitoring.unregister_event_listener(count)
+    out = capsys.readouterr().out
+    assert "compiled in" in out and "side by side" in out, out
+    assert all(f"{name} " in out for name in ("init", "epoch", "evaluate")), out
+    assert events["/jax/compilation_cache/cache_hits"] >= 2, events
+    assert any(Path(jax.config.jax_compilation_cache_dir).iterdir())
+    assert not (tmp_path / "run").exists() and not any(tmp_path.iterdir())
 
 
 def test_a_run_that_will_not_learn_is_warned_about():
