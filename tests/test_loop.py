@@ -205,7 +205,7 @@ def test_the_config_loop_evaluates_the_averaged_actor_when_the_state_has_one():
         return {"eval_success": 0.5}
 
     config = types.SimpleNamespace(
-        num_epochs=2, eval_every=1, checkpoint_every=0, checkpoint_buffer=False
+        num_epochs=2, eval_every=1, checkpoint_every=0, checkpoint_buffer=False, stop_at_success=0.0
     )
     manager = types.SimpleNamespace(save=lambda epoch, state, with_buffer: None)
     for averaged, expected in ((None, "trained"), ("averaged", "averaged")):

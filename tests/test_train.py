@@ -451,7 +451,7 @@ def test_the_run_exports_the_averaged_actor_and_records_the_options(tmp_path, ca
         grad_steps=16,
     )
     result = loop.LoopResult(state, 4, {"eval_success": 0.0}, loop.STOP_DONE)
-    train_cli._finish(config, tmp_path, result, time.perf_counter())
+    train_cli._finish(config, tmp_path, result, time.perf_counter(), compile_s={})
     with np.load(tmp_path / "policy.npz") as arrays:
         exported = arrays["kernel_0"]
     np.testing.assert_array_equal(exported, averaged["params"]["MLP_0"]["Dense_0"]["kernel"])
