@@ -127,13 +127,22 @@ def build_observation(
     screw_yaw: Any,
     anchor: bool,
     grasp: Any = None,
+    pose_noise: Any = None,
 ) -> Any:
     """The policy's observation: [ee pose (anchor), noisy tooltip pose, screw pose].
 
     The noisy tooltip is drawn around the true one, so under a moving grasp (`grasp`) it
-    carries the grasp's offset while the anchor does not.
+    carries the grasp's offset while the anchor does not. `pose_noise` (..., 8), the
+    randomisation's per-observation noise (`randomize.pose_noise`), is added to the
+    observed end-effector's (x, y, z, yaw) and then the screw's; the tooltip is observed
+    from the true pose, with its own noise only.
     """
-    ee_pose = pose_vector(xp, qpos[..., 0:3], qpos[..., 3])
+    ee_pos, ee_yaw = qpos[..., 0:3], qpos[..., 3]
+    if pose_noise is not None:
+        ee_pos, ee_yaw = ee_pos + pose_noise[..., 0:3], ee_yaw + pose_noise[..., 3]
+        screw_pos = screw_pos + pose_noise[..., 4:7]
+        screw_yaw = screw_yaw + pose_noise[..., 7]
+    ee_pose = pose_vector(xp, ee_pos, ee_yaw)
     if not anchor:
         ee_pose = xp.zeros_like(ee_pose)
     tip_pos, tip_yaw = tooltip_pose(xp, qpos, tooltip_offset, grasp)

@@ -12,6 +12,8 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+from mjx_toolgym.randomize import Randomization, resolve
+
 TOOLS = ("normal_wrench", "pipe_wrench", "ratchet_wrench", "screwdriver")
 """Names of the four tasks, in the paper's order."""
 
@@ -139,6 +141,9 @@ class TaskConfig:
         own); docs/DESIGN.md says why.
       iterations: constraint solver iterations (None keeps the MJCF's).
       ls_iterations: solver line-search iterations (None keeps the MJCF's).
+      randomize: the physics randomisation (past the paper; `randomize.Randomization`):
+        `make_task_config` takes a preset name ("none", the default, or "default", the set
+        docs/TASKS.md documents), a mapping of ranges or an instance.
     """
 
     anchor: bool = True
@@ -159,6 +164,7 @@ class TaskConfig:
     contact: str = "soft"
     iterations: int | None = None
     ls_iterations: int | None = None
+    randomize: Randomization = Randomization()
 
 
 # Bounds on the end-effector's commanded pose (x, y, z, yaw): keep the tool near the workspace.
@@ -199,6 +205,8 @@ def task_overrides(train_config: Any) -> dict[str, Any]:
     }
     if getattr(train_config, "moving_grasp", False):
         overrides.update(MOVING_GRASP)
+    if getattr(train_config, "randomize", False):
+        overrides["randomize"] = "default"
     return overrides
 
 
@@ -281,6 +289,8 @@ def make_task_config(**overrides: Any) -> TaskConfig:
             k: tuple(v) if k.endswith("_range") and isinstance(v, list) else v
             for k, v in overrides.items()
         }
+    if "randomize" in overrides:
+        overrides = {**overrides, "randomize": resolve(overrides["randomize"])}
     config = TaskConfig(**overrides)
     if not isinstance(config.episode_length, int) or isinstance(config.episode_length, bool):
         raise ValueError(f"episode_length={config.episode_length!r} must be an integer")
