@@ -21,7 +21,9 @@ import mujoco
 import numpy as np
 
 from mjx_toolgym import obs as obs_lib
+from mjx_toolgym import randomize
 from mjx_toolgym.assets import load_model, tooltip_offset
+from mjx_toolgym.assets import model_path as packaged_model
 from mjx_toolgym.tasks import (
     TaskConfig,
     check_reach,
@@ -150,6 +152,11 @@ class ClassicToolEnv(gym.Env):
         self.action_space = gym.spaces.Box(-1.0, 1.0, (obs_lib.ACTION_SIZE,), np.float32)
         self._episode: dict[str, np.ndarray] | None = None
         self._episode_step = 0
+        self._randomizer = None
+        if config.randomize.enabled:
+            source = model_path if model_path is not None else packaged_model(tool)
+            self._randomizer = randomize.ClassicRandomizer(self.model, config.randomize, source)
+            self._actions = np.zeros((config.randomize.action_delay[1], obs_lib.ACTION_SIZE))
 
     def sample_episode(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
         """Draws one episode's screw pose, start pose, noise and grasp from `rng`."""
@@ -162,7 +169,16 @@ class ClassicToolEnv(gym.Env):
             episode["grasp"] = obs_lib.grasp_from_uniforms(np, grasp_u, self.config)
         else:
             episode["grasp"] = np.zeros(3)
+        if self._randomizer is not None:
+            episode.update(randomize.sample(rng, self.config.randomize))
         return episode
+
+    def _pose_noise(self) -> np.ndarray | None:
+        """The randomisation's noise on this observation's poses (None without it)."""
+        ranges = self.config.randomize
+        if not ranges.noisy:
+            return None
+        return randomize.pose_noise(np, self.np_random.random(randomize.NUM_NOISE_UNIFORMS), ranges)
 
     def _observe(self) -> tuple[np.ndarray, float, dict[str, Any]]:
         ep = self._episode
@@ -176,6 +192,7 @@ class ClassicToolEnv(gym.Env):
             ep["screw_yaw"],
             self.config.anchor,
             ep["grasp"],
+            self._pose_noise(),
         )
         pos_err, yaw_err = obs_lib.task_errors(
             np,
@@ -198,7 +215,10 @@ class ClassicToolEnv(gym.Env):
         """Starts an episode: from `options["episode"]` if given, else drawn from the seed.
 
         An episode's `grasp` moves the tool in the hand only where the config has a moving
-        grasp (`tasks.moving_grasp`); elsewhere it is ignored, as in `ToolEnv.reset_to`.
+        grasp (`tasks.moving_grasp`), and its randomisation draw (`randomize.DRAW_FIELDS`;
+        a missing entry is neutral) applies only where the config randomises; elsewhere
+        they are ignored, as in `ToolEnv.reset_to`. Observation noise comes from the env's
+        generator (`np_random`, seeded by `seed`).
         """
         super().reset(seed=seed)
         if options and "episode" in options:
@@ -209,6 +229,10 @@ class ClassicToolEnv(gym.Env):
             # A fixed-grasp env holds the tool at its nominal pose whatever the episode says,
             # as the MJX env does (it compiles no per-env model then).
             episode["grasp"] = np.zeros(3)
+        if self._randomizer is not None:
+            episode.update(randomize.draw_of(episode))
+            self._randomizer.apply(self.model, episode)
+            self._actions[:] = 0.0
         self._episode = episode
         self._episode_step = 0
         # The moving grasp moves the tool body itself (as the MJX env does per env).
@@ -241,7 +265,11 @@ class ClassicToolEnv(gym.Env):
         qvel_before = self.data.qvel.copy()
         ctrl_before = self.data.ctrl.copy()
         time_before = self.data.time
-        ctrl = obs_lib.next_ctrl(np, qpos_before, np.asarray(action, np.float64), self.config)
+        action = np.asarray(action, np.float64)
+        if self.config.randomize.applies("action_delay"):
+            delay = self._episode["action_delay"]
+            action, self._actions = randomize.delayed_action(np, action, self._actions, delay)
+        ctrl = obs_lib.next_ctrl(np, qpos_before, action, self.config)
         self.data.ctrl[:] = ctrl
         # On a NaN, Inf or huge (> 1e10) qpos, qvel or qacc, mj_step warns and resets the whole
         # Data itself (qpos to the model's default, the screw's mocap to its default pose), so

@@ -22,6 +22,7 @@ from brax.envs.base import Env, State, Wrapper
 from mujoco import mjx
 
 from mjx_toolgym import obs as obs_lib
+from mjx_toolgym import randomize
 from mjx_toolgym._compat import MJX_IMPLS, check_warp_importable
 from mjx_toolgym.assets import load_model, tooltip_offset
 from mjx_toolgym.tasks import TaskConfig, check_reach, make_task_config, moving_grasp, tool_spec
@@ -52,6 +53,11 @@ class ToolEnv(Env):
         warp_num_envs: int | None = None,
     ):
         _check_impl(impl, warp_num_envs)
+        if impl == "warp" and config.randomize.enabled:
+            raise ValueError(
+                "randomize: the physics randomisation runs on impl 'jax' only (the head's "
+                "meshes are the JAX implementation's); use impl='jax' or randomize='none'"
+            )
         self.tool = tool
         self.tool_spec = tool_spec(tool)
         self.config = config
@@ -74,6 +80,8 @@ class ToolEnv(Env):
         self.obs_layout = dict(obs_lib.OBS_LAYOUT)
         self._tool_body = self.mj_model.body("tool").id
         self._moving_grasp = moving_grasp(config)
+        self._randomize = config.randomize if config.randomize.enabled else None
+        self._targets = randomize.targets(self.mj_model) if self._randomize else None
 
     @property
     def observation_size(self) -> int:
@@ -102,6 +110,10 @@ class ToolEnv(Env):
             episode["grasp"] = obs_lib.grasp_from_uniforms(jnp, grasp_u, self.config)
         else:
             episode["grasp"] = jnp.zeros((3,))
+        if self._randomize is not None:
+            # A key of its own too: past the episode draw's blocks 0-10 and the grasp's 11.
+            index = obs_lib.NUM_EPISODE_UNIFORMS + obs_lib.NUM_GRASP_UNIFORMS
+            episode.update(randomize.sample(jax.random.fold_in(key, index), self._randomize))
         return episode
 
     def reset(self, rng: jax.Array) -> State:
@@ -115,9 +127,11 @@ class ToolEnv(Env):
         """Starts the episode `episode` (as from `sample_episode`).
 
         Args:
-          episode: `screw_pos`, `screw_yaw`, `qpos`, `noise` and optionally `grasp`, as
-            `sample_episode` returns. `grasp` moves the tool in the hand only where the
-            config has a moving grasp; a fixed-grasp env ignores it, as the classic env does.
+          episode: `screw_pos`, `screw_yaw`, `qpos`, `noise` and optionally `grasp` and the
+            randomisation's draw (`randomize.DRAW_FIELDS`), as `sample_episode` returns.
+            `grasp` moves the tool in the hand only where the config has a moving grasp,
+            and the draw applies only where the config randomises (a missing entry is
+            neutral); elsewhere they are ignored, as the classic env does.
           key: seeds the episodes that follow (auto-reset).
           forward: run MuJoCo's forward pass so that `pipeline_state` holds positions; the
             observation does not need it.
@@ -135,8 +149,12 @@ class ToolEnv(Env):
             ],
         )
         grasp = jnp.asarray(episode.get("grasp", jnp.zeros((3,))), jnp.float32)
+        rand = None
+        if self._randomize is not None:
+            draw = randomize.draw_of(episode)
+            rand = randomize.mjx_state(draw, key, self._randomize, obs_lib.ACTION_SIZE)
         if forward:
-            data = mjx.forward(self._model_for(grasp), data)
+            data = mjx.forward(self._model_for(grasp, rand), data)
         info = {
             "key": key,
             "noise": jnp.asarray(episode["noise"], jnp.float32),
@@ -147,6 +165,8 @@ class ToolEnv(Env):
             "truncated": jnp.zeros(()),
             "terminated": jnp.zeros(()),
         }
+        if rand is not None:
+            info["randomize"] = rand
         observation, reward, metrics = self._measure(data, info)
         return State(data, observation, reward, jnp.zeros(()), metrics, info)
 
@@ -161,6 +181,7 @@ class ToolEnv(Env):
             info["screw_yaw"],
             self.config.anchor,
             self._grasp(info),
+            info.get("randomize", {}).get("pose_noise"),
         )
         pos_err, yaw_err = obs_lib.task_errors(
             jnp,
@@ -184,15 +205,18 @@ class ToolEnv(Env):
     def _grasp(self, info: dict[str, Any]) -> jax.Array | None:
         return info["grasp"] if self._moving_grasp else None
 
-    def _model_for(self, grasp: jax.Array) -> mjx.Model:
-        """The model with the tool where this episode's grasp holds it (fixed grasp: as is).
+    def _model_for(self, grasp: jax.Array, rand: dict[str, Any] | None = None) -> mjx.Model:
+        """The model with the tool where this episode's grasp holds it (fixed grasp: as is),
+        and the randomisation's draw in `rand` applied (None: as is).
 
-        Under `vmap` the two replaced fields become per-env, the way MJX batches models for
+        Under `vmap` the replaced fields become per-env, the way MJX batches models for
         domain randomisation; every other field stays shared.
         """
-        if not self._moving_grasp:
-            return self.mjx_model
         model = self.mjx_model
+        if rand is not None:
+            model = randomize.apply_mjx(model, rand, self._targets, self._randomize)
+        if not self._moving_grasp:
+            return model
         nominal = model.body_pos[self._tool_body]
         pos, quat = obs_lib.grasped_tool_pose(jnp, nominal, grasp)
         return model.replace(
@@ -200,16 +224,22 @@ class ToolEnv(Env):
             body_quat=model.body_quat.at[self._tool_body].set(quat),
         )
 
-    def _physics(self, data: mjx.Data, ctrl: jax.Array, grasp: jax.Array) -> mjx.Data:
+    def _physics(
+        self, data: mjx.Data, ctrl: jax.Array, grasp: jax.Array, rand: dict | None = None
+    ) -> mjx.Data:
         data = data.replace(ctrl=ctrl)
-        model = self._model_for(grasp)
+        model = self._model_for(grasp, rand)
         return jax.lax.fori_loop(0, self.config.substeps, lambda _, d: mjx.step(model, d), data)
 
     def step(self, state: State, action: jax.Array) -> State:
         """Advances one control step (`config.substeps` physics steps)."""
         before = state.pipeline_state
+        info = state.info
+        if self._randomize is not None:
+            action, rand = randomize.mjx_advance(info["randomize"], action, self._randomize)
+            info = {**info, "randomize": rand}
         ctrl = obs_lib.next_ctrl(jnp, before.qpos, action, self.config)
-        after = self._physics(before, ctrl, state.info["grasp"])
+        after = self._physics(before, ctrl, info["grasp"], info.get("randomize"))
         finite = (
             jnp.all(jnp.isfinite(after.qpos))
             & jnp.all(jnp.isfinite(after.qvel))
@@ -220,13 +250,13 @@ class ToolEnv(Env):
         # its value is not zero).
         # (`Data.where`, not a tree_map: Warp's contact list is shared by the batch.)
         data = before.where(finite, after)
-        observation, reward, metrics = self._measure(data, state.info)
+        observation, reward, metrics = self._measure(data, info)
         metrics["nonfinite"] = 1.0 - finite.astype(jnp.float32)
-        episode_step = state.info["episode_step"] + 1
+        episode_step = info["episode_step"] + 1
         terminated = (metrics["success"] > 0) & self.config.success_terminates & finite
         truncated = ((episode_step >= self.config.episode_length) | ~finite) & ~terminated
         info = {
-            **state.info,
+            **info,
             "episode_step": episode_step,
             "truncated": truncated.astype(jnp.float32),
             "terminated": terminated.astype(jnp.float32),
@@ -279,6 +309,10 @@ class AutoResetEnv(Wrapper):
             "episode_step": pick(fresh.info["episode_step"], stepped.info["episode_step"]),
             "final_obs": stepped.obs,
         }
+        if "randomize" in info:
+            info["randomize"] = jax.tree_util.tree_map(
+                pick, fresh.info["randomize"], stepped.info["randomize"]
+            )
         data = stepped.pipeline_state.where(done, fresh.pipeline_state)
         return stepped.replace(pipeline_state=data, obs=pick(fresh.obs, stepped.obs), info=info)
 
