@@ -77,6 +77,9 @@ class TrainConfig:
       moving_grasp: train on the moving grasp (`tasks.MOVING_GRASP`: at every reset the tool
         shifts up to 3 mm and turns up to 3 deg in the hand), past the paper's fixed grasp.
       contact: the tool-screw contact, "soft" or "stiff" (`tasks.CONTACT_SOLIMP`).
+      randomize: train on the physics randomisation's default set (`randomize.PRESETS`,
+        docs/TASKS.md: friction, head size, servo gains and force limits, tool mass, an
+        action delay of 0-2 steps, pose noise), drawn per env at every reset.
       time_limit_s: stop after the epoch that passes this wall time (0: no limit), then
         evaluate, checkpoint and export as at a normal end (CLI only).
       devices: train data-parallel over this many local devices (0: all); num_envs,
@@ -127,6 +130,7 @@ class TrainConfig:
     noise_scale: float = 1.0
     moving_grasp: bool = False
     contact: str = "soft"
+    randomize: bool = False
     time_limit_s: float = 0.0
     devices: int = 0
     xla_deterministic: bool = False
@@ -311,6 +315,12 @@ def _check_choices(config: TrainConfig) -> None:
     if config.impl == "warp":
         if config.devices > 1:
             _fail("devices", config.devices, "impl 'warp' trains on one device; set devices=1")
+        if config.randomize:
+            _fail(
+                "randomize",
+                config.randomize,
+                "the physics randomisation runs on impl 'jax' only; drop it or use impl 'jax'",
+            )
         problem = _compat.check_warp_importable()
         if problem:
             _fail("impl", config.impl, f"{problem}; or impl 'jax'")

@@ -159,6 +159,12 @@ def _add_task_arguments(parser: argparse.ArgumentParser) -> None:
         help="the tool-screw contact, soft or stiff (default: each policy's own, the one it "
         "was trained on, stiff for files that record none; soft for baselines)",
     )
+    parser.add_argument(
+        "--randomize",
+        action="store_true",
+        help="evaluate on the physics randomisation's default set (docs/TASKS.md), drawn per "
+        "instance; policies trained on it get it anyway",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -317,8 +323,11 @@ def _check_options(args: argparse.Namespace) -> None:
 
 
 def _task_options(args: argparse.Namespace) -> dict[str, Any]:
-    """The task overrides of the command line (`--moving-grasp`, `--noise-scale`, `--contact`)."""
+    """The task overrides of the command line (`--moving-grasp`, `--noise-scale`, `--contact`,
+    `--randomize`)."""
     grasp = dict(MOVING_GRASP) if args.moving_grasp else {}
+    if args.randomize:
+        grasp["randomize"] = "default"
     check_task_options(noise_scale=args.noise_scale, contact=args.contact)
     if args.noise_scale is not None:
         grasp["noise_scale"] = args.noise_scale

@@ -8,9 +8,12 @@ of a tool is row `i % 20` of the uniforms drawn by evaluation env `i // 20`, who
 seed of a policy and every method meets the same instances (a baseline's first 100 are a
 policy's 100), and a count sets how many of the list are run. Under a moving grasp the
 grasp of instance `i` comes from a stream of its own, `SeedSequence([EVAL_ROOT, tool_index,
-env_index, 1])`, so the fixed-grasp draws stay the same. The instances are disjoint from
-training: MJX training draws its episodes from JAX keys descending from PRNGKey(seed) and its
-held-out evaluation from PRNGKey(2**30 + i), while these come from numpy's PCG64 streams.
+env_index, 1])`, so the fixed-grasp draws stay the same; under the physics randomisation
+its draw comes from `SeedSequence([EVAL_ROOT, tool_index, env_index, 2])`, and the classic
+runs seed each instance's observation noise with its index in the run. The instances are
+disjoint from training: MJX training draws its episodes from JAX keys descending from
+PRNGKey(seed) and its held-out evaluation from PRNGKey(2**30 + i), while these come from
+numpy's PCG64 streams.
 
 The same episode dicts run in classic MuJoCo (`run_classic`) and in MJX (`run_mjx`). A run of
 instances is one training seed for a policy, a block of instances for a baseline (which is
@@ -29,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from mjx_toolgym import obs as obs_lib
+from mjx_toolgym import randomize
 from mjx_toolgym.baselines import BASELINE_LABELS, make_baseline
 from mjx_toolgym.tasks import TOOLS, make_task_config, moving_grasp, tool_spec
 
@@ -59,7 +63,8 @@ def eval_episodes(tool: str, count: int, **task_overrides: Any) -> list[Episode]
       **task_overrides: `TaskConfig` fields that shape the episodes (e.g. `noise_scale`).
 
     Returns:
-      Episode dicts (`screw_pos`, `screw_yaw`, `qpos`, `noise`, `grasp`, float64) for
+      Episode dicts (`screw_pos`, `screw_yaw`, `qpos`, `noise`, `grasp`, and under the
+      physics randomisation its draw, `randomize.DRAW_FIELDS`; float64) for
       `ClassicToolEnv.reset(options={"episode": ...})` and `ToolEnv.reset_to`.
     """
     from mjx_toolgym.assets import load_model, tooltip_offset
@@ -68,6 +73,7 @@ def eval_episodes(tool: str, count: int, **task_overrides: Any) -> list[Episode]
     config = make_task_config(**task_overrides)
     offset = tooltip_offset(load_model(tool))
     use_grasp = moving_grasp(config)
+    ranges = config.randomize
     episodes = []
     for env_index in range(math.ceil(count / INSTANCES_PER_ENV)):
         seed = np.random.SeedSequence([EVAL_ROOT, TOOLS.index(tool), env_index])
@@ -80,11 +86,18 @@ def eval_episodes(tool: str, count: int, **task_overrides: Any) -> list[Episode]
             grasp_u = np.random.default_rng(grasp_seed).random(
                 (INSTANCES_PER_ENV, obs_lib.NUM_GRASP_UNIFORMS)
             )
+        if ranges.enabled:
+            rand_seed = np.random.SeedSequence([EVAL_ROOT, TOOLS.index(tool), env_index, 2])
+            rand_u = np.random.default_rng(rand_seed).random(
+                (INSTANCES_PER_ENV, randomize.NUM_UNIFORMS)
+            )
         for row, u in enumerate(uniforms):
             episode = obs_lib.episode_from_uniforms(np, u, spec, config, offset)
             episode["grasp"] = (
                 obs_lib.grasp_from_uniforms(np, grasp_u[row], config) if use_grasp else np.zeros(3)
             )
+            if ranges.enabled:
+                episode.update(randomize.draw_from_uniforms(np, rand_u[row], ranges))
             episodes.append({k: np.asarray(v, np.float64) for k, v in episode.items()})
     return episodes[:count]
 
@@ -102,7 +115,7 @@ def run_classic(
     env = make_classic_env(tool, anchor=anchor, **task_overrides)
     out = {k: np.zeros(len(episodes)) for k in OUTCOMES}
     for i, episode in enumerate(episodes):
-        observation, info = env.reset(options={"episode": episode})
+        observation, info = env.reset(seed=i, options={"episode": episode})
         steps, done = 0, False
         while not done:
             action = np.asarray(controller(observation), np.float64)

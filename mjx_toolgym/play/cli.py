@@ -66,6 +66,12 @@ def build_parser():
     parser.add_argument(
         "--noise-scale", type=float, help="multiplies the observation noise (the task's: 1)"
     )
+    parser.add_argument(
+        "--randomize",
+        action="store_true",
+        help="the physics randomisation's default set (docs/TASKS.md), drawn per episode "
+        "(a policy trained on it gets it anyway)",
+    )
     return parser
 
 
@@ -99,6 +105,8 @@ def _setup(args: Any):
         overrides["episode_length"] = args.episode_length
     if args.noise_scale is not None:
         overrides["noise_scale"] = args.noise_scale
+    if args.randomize:
+        overrides["randomize"] = "default"
     pretrained = None
     if args.pretrained is not None:
         pretrained = Pretrained(args.pretrained, not args.no_anchor, args.pretrained_seed or 0)
