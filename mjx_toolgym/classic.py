@@ -22,6 +22,7 @@ import numpy as np
 
 from mjx_toolgym import obs as obs_lib
 from mjx_toolgym.assets import load_model, tooltip_offset
+from mjx_toolgym.engagement import engagement, engagement_geometry
 from mjx_toolgym.tasks import (
     TaskConfig,
     check_reach,
@@ -111,7 +112,9 @@ class ClassicToolEnv(gym.Env):
     """One ToolGym task in C MuJoCo with Gymnasium's API.
 
     Like Gymnasium's MuJoCo envs it exposes `model` and `data`; `info["success"]`,
-    `info["pos_error"]` and `info["yaw_error"]` come with every reset and step. Seed it with
+    `info["pos_error"]` and `info["yaw_error"]` come with every reset and step, and so do
+    `info["engaged"]`, `info["penetration"]` (the state's deepest tool-into-head contact, m)
+    and `info["deepest_penetration"]` (the deepest so far in the episode). Seed it with
     `reset(seed=...)`; `reset(options={"episode": ep})` starts a given episode (a dict as
     `ToolEnv.sample_episode` returns), which is how MJX and C rollouts are compared.
     """
@@ -140,6 +143,7 @@ class ClassicToolEnv(gym.Env):
         self._tool_body = self.model.body("tool").id
         self._nominal_tool_pos = self.model.body_pos[self._tool_body].copy()
         self.obs_layout = dict(obs_lib.OBS_LAYOUT)
+        self.engagement = engagement_geometry(self.model, self.tool_spec)
         self.render_mode = render_mode
         self._renderer = None
         self._viewer = None
@@ -150,6 +154,7 @@ class ClassicToolEnv(gym.Env):
         self.action_space = gym.spaces.Box(-1.0, 1.0, (obs_lib.ACTION_SIZE,), np.float32)
         self._episode: dict[str, np.ndarray] | None = None
         self._episode_step = 0
+        self._deepest = 0.0
 
     def sample_episode(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
         """Draws one episode's screw pose, start pose, noise and grasp from `rng`."""
@@ -186,11 +191,25 @@ class ClassicToolEnv(gym.Env):
             self.tool_spec,
             ep["grasp"],
         )
+        engaged, depth = engagement(
+            np,
+            qpos,
+            self.tooltip_offset,
+            ep["screw_pos"],
+            ep["screw_yaw"],
+            self.engagement,
+            self.data.contact.dist[: self.data.ncon],
+            ep["grasp"],
+        )
+        self._deepest = max(self._deepest, float(depth))
         info = {
             "success": bool(obs_lib.is_success(np, pos_err, yaw_err, self.tool_spec)),
             "pos_error": float(pos_err),
             "yaw_error": float(yaw_err),
             "nonfinite": False,
+            "engaged": bool(engaged),
+            "penetration": float(depth),
+            "deepest_penetration": self._deepest,
         }
         return observation, float(obs_lib.reward(np, pos_err, yaw_err)), info
 
@@ -211,6 +230,7 @@ class ClassicToolEnv(gym.Env):
             episode["grasp"] = np.zeros(3)
         self._episode = episode
         self._episode_step = 0
+        self._deepest = 0.0
         # The moving grasp moves the tool body itself (as the MJX env does per env).
         pos, quat = obs_lib.grasped_tool_pose(np, self._nominal_tool_pos, episode["grasp"])
         self.model.body_pos[self._tool_body] = pos

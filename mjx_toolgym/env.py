@@ -24,9 +24,18 @@ from mujoco import mjx
 from mjx_toolgym import obs as obs_lib
 from mjx_toolgym._compat import MJX_IMPLS, check_warp_importable
 from mjx_toolgym.assets import load_model, tooltip_offset
+from mjx_toolgym.engagement import engagement, engagement_geometry
 from mjx_toolgym.tasks import TaskConfig, check_reach, make_task_config, moving_grasp, tool_spec
 
-METRIC_NAMES = ("success", "pos_error", "yaw_error", "nonfinite")
+METRIC_NAMES = (
+    "success",
+    "pos_error",
+    "yaw_error",
+    "nonfinite",
+    "engaged",
+    "penetration",
+    "deepest_penetration",
+)
 
 
 class ToolEnv(Env):
@@ -41,6 +50,7 @@ class ToolEnv(Env):
       impl: the MJX implementation, "jax" (default) or "warp" (MuJoCo Warp's GPU kernels).
       warp_num_envs: with impl "warp", how many envs one vmapped call steps (None for "jax").
       obs_layout: slice of the observation for `ee_pose`, `tooltip_pose`, `screw_pose`.
+      engagement: the tool's `engagement.EngagementGeometry`, read from `mj_model`.
     """
 
     def __init__(
@@ -74,6 +84,7 @@ class ToolEnv(Env):
         self.obs_layout = dict(obs_lib.OBS_LAYOUT)
         self._tool_body = self.mj_model.body("tool").id
         self._moving_grasp = moving_grasp(config)
+        self.engagement = engagement_geometry(self.mj_model, self.tool_spec)
 
     @property
     def observation_size(self) -> int:
@@ -171,6 +182,16 @@ class ToolEnv(Env):
             self.tool_spec,
             self._grasp(info),
         )
+        engaged, depth = engagement(
+            jnp,
+            data.qpos,
+            offset,
+            info["screw_pos"],
+            info["screw_yaw"],
+            self.engagement,
+            self._contact_dist(data),
+            self._grasp(info),
+        )
         metrics = {
             "success": obs_lib.is_success(jnp, pos_err, yaw_err, self.tool_spec).astype(
                 jnp.float32
@@ -178,8 +199,18 @@ class ToolEnv(Env):
             "pos_error": pos_err,
             "yaw_error": yaw_err,
             "nonfinite": jnp.zeros(()),
+            "engaged": engaged.astype(jnp.float32),
+            "penetration": depth,
+            "deepest_penetration": depth,
         }
         return observation, obs_lib.reward(jnp, pos_err, yaw_err), metrics
+
+    def _contact_dist(self, data: mjx.Data) -> jax.Array | None:
+        """The distances of the contacts of the step's last physics step; None under Warp.
+
+        MuJoCo Warp's contact list is shared by the worlds of a call, not per env.
+        """
+        return data._impl.contact.dist if self.impl == "jax" else None
 
     def _grasp(self, info: dict[str, Any]) -> jax.Array | None:
         return info["grasp"] if self._moving_grasp else None
@@ -222,6 +253,11 @@ class ToolEnv(Env):
         data = before.where(finite, after)
         observation, reward, metrics = self._measure(data, state.info)
         metrics["nonfinite"] = 1.0 - finite.astype(jnp.float32)
+        # A new episode (episode_step 0, as reset and the auto-reset leave it) starts afresh.
+        deepest = jnp.where(
+            state.info["episode_step"] > 0, state.metrics["deepest_penetration"], 0.0
+        )
+        metrics["deepest_penetration"] = jnp.maximum(deepest, metrics["penetration"])
         episode_step = state.info["episode_step"] + 1
         terminated = (metrics["success"] > 0) & self.config.success_terminates & finite
         truncated = ((episode_step >= self.config.episode_length) | ~finite) & ~terminated

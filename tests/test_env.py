@@ -177,6 +177,25 @@ def test_nonfinite_state_ends_only_that_episode(mjx_env):
     np.testing.assert_array_equal(stepped.pipeline_state.qpos[0], state.pipeline_state.qpos[0])
 
 
+def test_deepest_penetration_is_kept_within_an_episode_only(mjx_env):
+    # The bare env's program again (tests/test_parity.py's batch): nothing new compiles.
+    fns = mjx_env("normal_wrench", auto_reset=False)
+    state = fns.reset(jax.random.split(jax.random.PRNGKey(5), PARITY_BATCH))
+    # Half the envs are mid-episode with a deep contact behind them, half start an episode
+    # (as the auto-reset leaves them: episode_step 0, the ended episode's metrics).
+    step = np.where(np.arange(PARITY_BATCH) % 2 == 0, 3, 0).astype(np.int32)
+    deep = np.full(PARITY_BATCH, 4e-4, np.float32)
+    state = state.replace(
+        metrics={**state.metrics, "deepest_penetration": deep},
+        info={**state.info, "episode_step": step},
+    )
+    stepped = fns.step(state, np.zeros((PARITY_BATCH, 4), np.float32))
+    np.testing.assert_array_equal(stepped.metrics["penetration"], 0.0)  # in free space
+    deepest = np.asarray(stepped.metrics["deepest_penetration"])
+    np.testing.assert_array_equal(deepest, np.where(step > 0, deep, 0.0))
+    assert {"engaged", "penetration", "deepest_penetration"} <= set(stepped.metrics)
+
+
 def test_bad_arguments_name_the_value():
     with pytest.raises(ValueError, match=r"'hammer'.*normal_wrench, pipe_wrench"):
         mjx_toolgym.make_env("hammer")

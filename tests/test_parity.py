@@ -15,6 +15,10 @@ the CPU) and carry a margin:
   trajectories agree to 1e-7 m until the jam, then split by up to 3.5e-2 m within 60 steps:
   which way the tool slips off a corner is a bifurcation that 1e-7 m decides. There the test
   compares outcomes: the same biased expert, closed loop on both physics, fails on both.
+- engagement and the deepest penetration (`mjx_toolgym.engagement`, MJX's from its contact
+  distances): the same flag at every step and the deepest penetration within 5e-8 m on the
+  replayed insertions, within 5e-6 m on the jammed ones until their split; tolerance
+  PENETRATION_TOL = 2e-5 m.
 
 Each tool's 112 episodes run as one batch (100 of the expert, 6 of free motion, 6 jammed), so
 its jitted reset and step (the shared `mjx_env` fixture's) compile once per run. Each tool's
@@ -37,6 +41,7 @@ from mjx_toolgym.expert import make_expert
 
 FREE_TOL = 1e-5
 CONTACT_TOL = 1e-5
+PENETRATION_TOL = 2e-5  # m; measured up to 5e-6 m before a jammed episode's split
 ENGAGE = 100  # the expert's engagement is judged on 100 episodes, as the paper's protocol
 REPLAYED = 6
 # One batch per tool holds every case, so each tool's reset and step compile once:
@@ -48,12 +53,15 @@ assert PARITY_BATCH == ENGAGE + 2 * REPLAYED
 
 
 class Rollout(NamedTuple):
-    """An MJX rollout: each env's episode, and per step (time, env) its action, qpos, success."""
+    """An MJX rollout: each env's episode, and per step (time, env) its action, qpos, success,
+    engagement and deepest penetration so far."""
 
     episodes: dict
     actions: np.ndarray
     qpos: np.ndarray
     success: np.ndarray
+    engaged: np.ndarray
+    deepest: np.ndarray
 
 
 def _episodes(states) -> dict:
@@ -79,14 +87,19 @@ def _roll_out(fns) -> Rollout:
     amp[FREE] = 1.0
     shape = (env.config.episode_length, PARITY_BATCH, env.action_size)
     noise = np.random.default_rng(12).uniform(-1.0, 1.0, shape).astype(np.float32)
-    actions, qpos, success = [], [], []
+    steps = {name: [] for name in ("actions", "qpos", "success", "engaged", "deepest")}
     for step_noise in noise:
         action = np.clip(policy(np.asarray(states.obs)) + amp * step_noise, -1.0, 1.0)
         states = fns.step(states, action)
-        actions.append(action)
-        qpos.append(np.asarray(states.pipeline_state.qpos))
-        success.append(np.asarray(states.metrics["success"]))
-    return Rollout(episodes, np.stack(actions), np.stack(qpos), np.stack(success))
+        steps["actions"].append(action)
+        steps["qpos"].append(np.asarray(states.pipeline_state.qpos))
+        for name, metric in (
+            ("success", "success"),
+            ("engaged", "engaged"),
+            ("deepest", "deepest_penetration"),
+        ):
+            steps[name].append(np.asarray(states.metrics[metric]))
+    return Rollout(episodes, **{name: np.stack(values) for name, values in steps.items()})
 
 
 @pytest.fixture(scope="module")
@@ -176,3 +189,33 @@ def test_jammed_expert_fails_on_both_physics(expert_rollout):
             observation, _, _, _, info = classic.step(policy(observation))
             engaged |= info["success"]
         assert engaged == bool(rollout.success[:, i].max()) == False  # noqa: E712
+
+
+def test_engagement_and_penetration_match_classic(expert_rollout):
+    """MJX's `engaged` and deepest penetration (from its contacts) against classic MuJoCo's.
+
+    Replayed actions, every step of the episode: the expert's insertions end engaged on both,
+    their deepest penetrations 5e-8 m apart (measured 2026-12-22 on the open-end wrench);
+    the jammed episodes agree until the tooltips split past CONTACT_TOL (at the split, the
+    deepest penetrations were at most 5e-6 m apart), then the bifurcation decides.
+    """
+    tool, env, rollout = expert_rollout
+    classic = mjx_toolgym.make_classic_env(tool)
+    for i in [*EXPERT[:REPLAYED], *JAMMED]:
+        episode = {k: np.asarray(v[i], np.float64) for k, v in rollout.episodes.items()}
+        classic.reset(options={"episode": episode})
+        for t in range(env.config.episode_length):
+            _, _, _, _, info = classic.step(np.asarray(rollout.actions[t, i], np.float64))
+            c_tip, _ = obs_lib.tooltip_pose(np, classic.data.qpos, classic.tooltip_offset)
+            m_tip, _ = obs_lib.tooltip_pose(
+                np, np.asarray(rollout.qpos[t, i], np.float64), classic.tooltip_offset
+            )
+            split = float(np.linalg.norm(c_tip - m_tip)) > CONTACT_TOL
+            if split:
+                break
+            assert info["engaged"] == bool(rollout.engaged[t, i]), (tool, i, t)
+            assert info["deepest_penetration"] == pytest.approx(
+                float(rollout.deepest[t, i]), abs=PENETRATION_TOL
+            ), (tool, i, t)
+        assert i in JAMMED or not split, (tool, i, t)
+    assert rollout.engaged[-1, EXPERT[:REPLAYED]].all()
