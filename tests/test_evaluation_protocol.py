@@ -8,6 +8,7 @@ import pytest
 
 from mjx_toolgym.evaluation import protocol
 from mjx_toolgym.evaluation.protocol import eval_episodes
+from mjx_toolgym.expert import expert_policy
 from mjx_toolgym.policy import load_pretrained, policy_task
 from mjx_toolgym.tasks import tool_spec
 
@@ -48,27 +49,53 @@ def test_baseline_runs_are_blocks_of_alike_size_over_the_same_instances():
         assert all(np.array_equal(ours[key], fixed[key]) for key in fixed)
 
 
+def outcomes(success, **values):
+    """Per-instance outcomes of one run: `success` as the pose criterion, nothing too deep."""
+    success = np.asarray(success, float)
+    zeros = np.zeros_like(success)
+    fixed = {"pos_error": zeros + 0.002, "yaw_error": zeros, "length": zeros + 45.0}
+    rest = {"engaged": success, "penetration": zeros, "deepest_penetration": zeros}
+    return {"success": success, "pose_success": success, **fixed, **rest, **values}
+
+
 def test_summary_pools_instances_and_spreads_over_runs():
-    fixed = {"pos_error": np.full(2, 0.002), "yaw_error": np.zeros(2), "length": [10.0, 80.0]}
-    runs = [{"success": np.array(s, float), **fixed} for s in ([1, 1], [0, 1], [0, 0])]
+    runs = [outcomes(s, length=np.array([10.0, 80.0])) for s in ([1, 1], [0, 1], [0, 0])]
     row = protocol.summarize("PC", "normal_wrench", "mujoco", runs)
     assert row["success"] == pytest.approx(0.5)
     assert row["success_std"] == pytest.approx(0.5)  # std of 1, 0.5, 0 with ddof 1
     assert row["runs"] == 3 and row["instances"] == 6
     assert row["pos_error_mm"] == pytest.approx(2.0) and row["length"] == pytest.approx(45.0)
+    assert row["engaged"] == pytest.approx(0.5) and row["penetration_removed"] == 0
     assert protocol.summarize("PC", "normal_wrench", "mujoco", runs[:1])["success_std"] == 0.0
     # Runs of unequal size: success pools the instances (4 of 5), not the runs' rates (0.5).
-    uneven = [
-        {
-            "success": np.ones(n) * s,
-            "pos_error": np.zeros(n),
-            "yaw_error": np.zeros(n),
-            "length": [1.0] * n,
-        }
-        for n, s in ((4, 1.0), (1, 0.0))
-    ]
+    uneven = [outcomes(np.ones(n) * s) for n, s in ((4, 1.0), (1, 0.0))]
     row = protocol.summarize("PC", "normal_wrench", "mujoco", uneven)
     assert row["success"] == pytest.approx(0.8) and row["run_success"] == [1.0, 0.0]
+
+
+def test_a_tool_too_deep_in_the_head_is_no_success():
+    bound = tool_spec("ratchet_wrench").max_penetration
+    pose = np.array([1, 1, 1, 0, 1], bool)
+    depth = np.array([0.0, bound, 1.2 * bound, 2 * bound, np.nan])
+    counted = protocol.counted_success(pose, depth, bound)
+    assert counted.tolist() == [True, True, False, False, True]  # NaN: not measured
+    deepest = np.array([0.0, bound, 1.3 * bound, 2 * bound, 0.0])
+    run = outcomes(counted, pose_success=pose.astype(float), penetration=depth)
+    run["deepest_penetration"] = deepest
+    row = protocol.summarize("SAC", "ratchet_wrench", "mujoco", [run])
+    assert row["success"] == pytest.approx(0.6) and row["pose_success"] == pytest.approx(0.8)
+    assert row["penetration_removed"] == 1
+    assert row["deepest_penetration_mm"] == pytest.approx(2e3 * bound)
+    assert row["instance_success"] == [1, 1, 0, 0, 1]
+
+
+def test_runs_report_engagement_and_penetration():
+    episodes = eval_episodes("screwdriver", 3, noise_scale=0.0)
+    out = protocol.run_classic("screwdriver", expert_policy("screwdriver"), episodes)
+    assert set(out) == set(protocol.OUTCOMES)
+    assert out["success"].tolist() == out["pose_success"].tolist() == [1.0, 1.0, 1.0]
+    assert out["engaged"].tolist() == [1.0, 1.0, 1.0]
+    assert np.all(out["deepest_penetration"] >= out["penetration"])
 
 
 def test_the_anchor_flag_decides_what_the_controller_sees():

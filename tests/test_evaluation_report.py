@@ -22,6 +22,10 @@ def row(tool, method, physics, success, instance_success, **extra):
         "pos_error_mm": 1.0,
         "yaw_error_deg": 2.0,
         "length": 30.0,
+        "engaged": 0.25,
+        "pose_success": success,
+        "penetration_removed": 0,
+        "deepest_penetration_mm": 0.42,
         "instance_success": instance_success,
         **extra,
     }
@@ -60,8 +64,9 @@ def test_means_over_tools_and_the_engines_gap():
     assert gap["tool"] == "normal_wrench" and gap["gap"] == pytest.approx(0.25)
     assert gap["same_outcome"] == pytest.approx(0.75)  # 3 of 4 instances end alike
     table = report.markdown_table(ROWS)
-    assert "| normal_wrench | SAC | MJX | 75.0 | ± 0.0 (1) | 1.0 | 2.0 | 30.0 |" in table
-    assert "| **mean of 2 tools** | SAC | MuJoCo | 37.5 | | 1.0 | 2.0 | 30.0 |" in table
+    line = "| normal_wrench | SAC | MJX | 75.0 | ± 0.0 (1) | 25.0 | 1.0 | 2.0 | 30.0 | 0.42 | 0 |"
+    assert line in table
+    assert "| **mean of 2 tools** | SAC | MuJoCo | 37.5 | | 25.0 | 1.0 | 2.0 | 30.0 | | |" in table
     assert "| normal_wrench | SAC | 50.0 | 75.0 | +25.0 | 75.0 |" in table
     assert "mean of 1 tools" not in table and table.endswith("Task of every row: the defaults.")
     assert "MJX - MuJoCo" not in report.markdown_table(ROWS[:1])
@@ -71,6 +76,7 @@ def test_csv_has_a_line_per_row_with_its_runs(tmp_path):
     lines = list(csv.DictReader(io.StringIO(report.csv_text(ROWS))))
     assert [line["physics"] for line in lines] == ["mujoco", "mjx", "mujoco"]
     assert lines[0]["run_success"] == "0.5000" and "instance_success" not in lines[0]
+    assert lines[0]["engaged"] == "0.25" and lines[0]["penetration_removed"] == "0"
     out = tmp_path / "eval"
     table = report.write_results(out, ROWS, "python -m mjx_toolgym.evaluate --x")
     assert sorted(p.name for p in out.iterdir()) == sorted(report.RESULT_FILES)

@@ -16,6 +16,11 @@ The same episode dicts run in classic MuJoCo (`run_classic`) and in MJX (`run_mj
 instances is one training seed for a policy, a block of instances for a baseline (which is
 deterministic; `baseline_runs` splits a count into blocks of alike size, 150 as 75 + 75): the
 success spread of a row is the standard deviation over runs.
+
+An instance counts as a success when the paper's pose criterion holds as it ends (the env's
+`success`) and the tool is not deeper in the head than the tool's `max_penetration` at that
+step (`counted_success`); a row reports how many pose successes the depth removed, beside
+the engagement (`mjx_toolgym.engagement`) and the deepest penetration of its episodes.
 """
 
 from __future__ import annotations
@@ -42,12 +47,42 @@ BASELINE_INSTANCES = 300
 """Instances per baseline, the paper's 300 runs."""
 PHYSICS = ("mujoco", "mjx")
 PHYSICS_LABELS = {"mujoco": "MuJoCo", "mjx": "MJX"}
-OUTCOMES = ("success", "pos_error", "yaw_error", "length")
-"""Per-instance outcomes: engaged at the end, final errors (m, rad), control steps taken."""
+OUTCOMES = (
+    "success",
+    "pose_success",
+    "engaged",
+    "penetration",
+    "deepest_penetration",
+    "pos_error",
+    "yaw_error",
+    "length",
+)
+"""Per-instance outcomes as the episode ends: success (`counted_success`), the pose criterion
+alone, engagement, the penetration of that step and the deepest of the episode (m), the
+final errors (m, rad), the control steps taken."""
+ENV_OUTCOMES = ("engaged", "penetration", "deepest_penetration", "pos_error", "yaw_error")
+"""The outcomes read from the env as the episode ends (`info` in classic, `metrics` in MJX)."""
 SAMPLED_SUFFIX = " (sampled actions)"
 
 Controller = Callable[[Any], Any]
 Episode = dict[str, np.ndarray]
+
+
+def counted_success(pose_success: Any, penetration: Any, max_penetration: float) -> Any:
+    """The protocol's success: the pose criterion, unless the tool sits deeper than the bound.
+
+    `penetration` is the deepest tool-into-head contact of the step the episode ends on; a
+    tool deeper than `max_penetration` (`ToolSpec.max_penetration`) is inside the head, not
+    on it. An unknown (NaN) penetration removes nothing.
+    """
+    return np.asarray(pose_success, bool) & ~(np.asarray(penetration) > max_penetration)
+
+
+def _finish(out: dict[str, np.ndarray], tool: str) -> dict[str, np.ndarray]:
+    """Fills in `success` from the pose criterion and the final penetration."""
+    bound = tool_spec(tool).max_penetration
+    out["success"] = counted_success(out["pose_success"], out["penetration"], bound).astype(float)
+    return out
 
 
 def eval_episodes(tool: str, count: int, **task_overrides: Any) -> list[Episode]:
@@ -109,11 +144,11 @@ def run_classic(
             observation, _, terminated, truncated, info = env.step(action)
             steps += 1
             done = terminated or truncated
-        out["success"][i] = info["success"]
-        out["pos_error"][i] = info["pos_error"]
-        out["yaw_error"][i] = info["yaw_error"]
+        out["pose_success"][i] = info["success"]
+        for name in ENV_OUTCOMES:
+            out[name][i] = info[name]
         out["length"][i] = steps
-    return out
+    return _finish(out, tool)
 
 
 @functools.cache
@@ -165,13 +200,14 @@ def run_mjx(
         state = step(state, jnp.asarray(action))
         done = np.asarray(state.done) > 0
         new = done & ~ended
-        for name in ("success", "pos_error", "yaw_error"):
+        out["pose_success"][new] = np.asarray(state.metrics["success"])[new]
+        for name in ENV_OUTCOMES:
             out[name][new] = np.asarray(state.metrics[name])[new]
         out["length"][new] = t + 1
         ended |= done
         if ended.all():
             break
-    return out
+    return _finish(out, tool)
 
 
 RUNNERS = {"mujoco": run_classic, "mjx": run_mjx}
@@ -182,6 +218,8 @@ def summarize(method: str, tool: str, physics: str, runs: Sequence[Mapping[str, 
 
     Success is pooled over all instances; its spread is the standard deviation (ddof 1) of
     the runs' success rates, 0 for a single run. Errors are the final true-tooltip errors.
+    `penetration_removed` counts the pose successes that `counted_success` took away;
+    `deepest_penetration_mm` is the deepest penetration of any step of any instance.
     """
     rates = [float(np.mean(run["success"])) for run in runs]
     pooled = {k: np.concatenate([run[k] for run in runs]) for k in OUTCOMES}
@@ -197,7 +235,12 @@ def summarize(method: str, tool: str, physics: str, runs: Sequence[Mapping[str, 
         "pos_error_mm": float(np.mean(pooled["pos_error"]) * 1000.0),
         "yaw_error_deg": float(np.degrees(np.mean(pooled["yaw_error"]))),
         "length": float(np.mean(pooled["length"])),
+        "engaged": float(np.mean(pooled["engaged"])),
+        "pose_success": float(np.mean(pooled["pose_success"])),
+        "penetration_removed": int(np.sum(pooled["pose_success"] > pooled["success"])),
+        "deepest_penetration_mm": float(np.max(pooled["deepest_penetration"]) * 1000.0),
         "instance_success": [int(s) for s in pooled["success"]],
+        "instance_engaged": [int(e) for e in pooled["engaged"]],
     }
 
 

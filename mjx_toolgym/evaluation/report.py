@@ -42,6 +42,10 @@ CSV_FIELDS = (
     "pos_error_mm",
     "yaw_error_deg",
     "length",
+    "engaged",
+    "pose_success",
+    "penetration_removed",
+    "deepest_penetration_mm",
 )
 VERSIONED_PACKAGES = ("mjx_toolgym", "mujoco", "mujoco-mjx", "jax", "numpy")
 
@@ -62,7 +66,7 @@ def tool_means(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
             "tools": len(group),
             **{
                 k: float(np.mean([r[k] for r in group]))
-                for k in ("success", "pos_error_mm", "yaw_error_deg", "length")
+                for k in ("success", "engaged", "pos_error_mm", "yaw_error_deg", "length")
             },
         }
         for (method, physics), group in groups.items()
@@ -94,21 +98,23 @@ def sim_gaps(rows: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
 def _row_lines(rows: Sequence[Mapping[str, Any]]) -> list[str]:
     """The main table: a line per (tool, method, physics), then the means over tools."""
     lines = [
-        "| tool | method | physics | success % | ± std (runs) | pos err mm | yaw err deg "
-        "| length |",
-        "|---|---|---|---:|---:|---:|---:|---:|",
+        "| tool | method | physics | success % | ± std (runs) | engaged % | pos err mm "
+        "| yaw err deg | length | deepest mm | removed by depth |",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         lines.append(
             f"| {r['tool']} | {r['method']} | {PHYSICS_LABELS[r['physics']]} | "
             f"{_percent(r['success'])} | ± {_percent(r['success_std'])} ({r['runs']}) | "
-            f"{r['pos_error_mm']:.1f} | {r['yaw_error_deg']:.1f} | {r['length']:.1f} |"
+            f"{_percent(r['engaged'])} | {r['pos_error_mm']:.1f} | {r['yaw_error_deg']:.1f} | "
+            f"{r['length']:.1f} | {r['deepest_penetration_mm']:.2f} | "
+            f"{r['penetration_removed']} |"
         )
     for m in (m for m in tool_means(rows) if m["tools"] > 1):
         lines.append(
             f"| **mean of {m['tools']} tools** | {m['method']} | {PHYSICS_LABELS[m['physics']]} | "
-            f"{_percent(m['success'])} | | {m['pos_error_mm']:.1f} | {m['yaw_error_deg']:.1f} | "
-            f"{m['length']:.1f} |"
+            f"{_percent(m['success'])} | | {_percent(m['engaged'])} | {m['pos_error_mm']:.1f} | "
+            f"{m['yaw_error_deg']:.1f} | {m['length']:.1f} | | |"
         )
     return lines
 
@@ -213,6 +219,10 @@ def _protocol_record() -> dict[str, Any]:
         "t, i // 20])).random((20, 11)); under a moving grasp its grasp is row i % 20 of "
         f"default_rng(SeedSequence([eval_root, t, i // 20, 1])).random((20, "
         f"{obs_lib.NUM_GRASP_UNIFORMS}))",
+        "success": "the env's pose criterion (obs.is_success) on the step the episode ends "
+        "on, not counted where that step's deepest tool-into-head penetration exceeds the "
+        "tool's max_penetration (protocol.counted_success; the row's penetration_removed)",
+        "engaged": "engagement.is_engaged on the step the episode ends on (docs/TASKS.md)",
     }
 
 
@@ -238,7 +248,11 @@ def write_results(out: Path, rows: Sequence[Mapping[str, Any]], command: str) ->
         f"Protocol: {POLICY_INSTANCES} instances per policy (training seed), "
         f"{BASELINE_INSTANCES} per baseline unless --episodes says otherwise; a run is a seed "
         f"(policy) or a block of {POLICY_INSTANCES} instances (baseline). Errors are the final "
-        "true-tooltip errors, length the control steps taken.\n\n"
+        "true-tooltip errors, length the control steps taken. Success is the pose criterion "
+        "as the episode ends, not counted where the tool is deeper in the head than its "
+        "max_penetration at that step (removed by depth); engaged: the tool holds the head as "
+        "the episode ends (docs/TASKS.md); deepest: the deepest tool-into-head penetration "
+        "of any step.\n\n"
     )
     atomic_write(out / "results.md", header + table + "\n")
     atomic_write(out / "results.csv", csv_text(rows))
