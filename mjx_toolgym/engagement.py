@@ -7,17 +7,22 @@ from the compiled model (`engagement_geometry`; docs/TASKS.md lists them per too
 
 - depth: the tool's working surfaces (blade, socket walls, jaws) overlap the head's engaged
   feature (the slot, the hex's flats) along z by at least half the shorter of the two;
-- lateral: the offset across the fit (across the slot, the socket's radial offset, the head
-  between the jaws) within the clearance;
+- lateral: the inner shape (the blade in the slot, the head in the socket or between the
+  jaws), at its offset and yaw, inside every wall of the fit: its extent toward each wall
+  within the wall's distance (the clearance, 0.5 mm toward a flat of the socket, more toward
+  a corner; less as the shape turns);
 - yaw: the yaw error (modulo the head's symmetry) within the fit limit, the largest yaw at
   which the tool still fits: the blade's corners inside the slot, the head's corners inside
-  the socket or the jaws' mouth;
+  the socket or the jaws' mouth (for the pipe wrench the mouth is narrower than the pocket);
 - along: the blade centre anywhere on the slot's length; the head's flats wholly between
   the jaws (not past their tips).
 
-A soft contact lets a pressed tool sit a little way into a wall, so the clearance and the
-fit limit are widened by the step's deepest tool-into-head penetration, at most the tool's
+A soft contact lets a pressed tool sit a little way into a wall, so the walls and the fit
+limit are widened by the step's deepest tool-into-head penetration, at most the tool's
 `max_penetration`; without contact data (a hand-built pose) they are the rigid geometry's.
+The envs pass the contacts MuJoCo found at the start of the control step's last physics
+step: a tool that moved into a wall within that physics step shows the penetration a step
+later, and until then is judged on the rigid walls.
 Every function takes `xp` (`numpy` or `jax.numpy`), as `mjx_toolgym.obs` does.
 """
 
@@ -32,8 +37,6 @@ import numpy as np
 from mjx_toolgym import obs as obs_lib
 from mjx_toolgym.tasks import ToolSpec
 
-KINDS = ("slot", "socket", "jaws")
-
 
 @dataclasses.dataclass(frozen=True)
 class EngagementGeometry:
@@ -46,9 +49,10 @@ class EngagementGeometry:
       tool_span: (low, high) of the tool's working surfaces along z in the tool frame.
       head_span: (low, high) of the head's engaged feature along z in the screw frame.
       min_depth: the least overlap of the two spans that counts: half the shorter span.
-      lateral: (low, high) of the offset that fits: across the slot (the blade's centre in
-        the screw frame), the head's radial offset in the socket (low = -high), or the head
-        between the jaws (its centre's y in the tool frame).
+      walls: (angle, distance) of each wall of the fit: its inward face's normal, pointing
+        out of the fit, and the face's distance from the frame's origin along it. The frame
+        is the screw's for the slot (the blade is the inner shape) and the tool's otherwise
+        (the head is).
       along: (low, high) of the offset along the free axis: along the slot, or the head's
         centre along the jaws (tool x); (-inf, inf) for the socket.
       fit: the yaw fit's numbers: for the slot (blade half width, blade half thickness,
@@ -61,7 +65,7 @@ class EngagementGeometry:
     tool_span: tuple[float, float]
     head_span: tuple[float, float]
     min_depth: float
-    lateral: tuple[float, float]
+    walls: tuple[tuple[float, float], ...]
     along: tuple[float, float]
     fit: tuple[float, ...]
     max_penetration: float
@@ -91,6 +95,48 @@ def penetration(xp: Any, dist: Any) -> Any:
     return 0.0 - xp.min(dist, axis=-1, initial=0.0)  # 0.0, not -0.0, when apart
 
 
+def _support(xp: Any, geometry: EngagementGeometry, angle: float, turn: Any) -> Any:
+    """How far the inner shape, turned by `turn`, reaches from its centre toward `angle`.
+
+    The blade is a w x t rectangle; the head a regular hexagon of corner radius R with a
+    corner on its x axis, whose reach is R cos of the angle to the nearest corner.
+    """
+    rel = angle - turn
+    if geometry.kind == "slot":
+        w, t, _ = geometry.fit
+        return w * xp.abs(xp.cos(rel)) + t * xp.abs(xp.sin(rel))
+    return geometry.fit[0] * xp.cos(obs_lib.wrap_angle(xp, rel, math.pi / 3))
+
+
+def inside_walls(
+    xp: Any, geometry: EngagementGeometry, offset: Any, turn: Any, widening: Any = 0.0
+) -> Any:
+    """True where the inner shape at `offset` (..., 2), turned by `turn`, clears every wall.
+
+    `offset` and `turn` are in the walls' frame (`EngagementGeometry.walls`); the walls stand
+    `widening` further out.
+    """
+    inside = xp.ones_like(turn, dtype=bool)
+    for angle, distance in geometry.walls:
+        toward = offset[..., 0] * math.cos(angle) + offset[..., 1] * math.sin(angle)
+        reach = toward + _support(xp, geometry, angle, turn)
+        inside = inside & (reach <= distance + widening)
+    return inside
+
+
+def lateral_range(geometry: EngagementGeometry) -> tuple[float, float]:
+    """(low, high) of the offset across the fit (y of the walls' frame) that clears the walls,
+    the shape aligned and on the axis otherwise: the clearance either way."""
+    low, high = -math.inf, math.inf
+    for angle, distance in geometry.walls:
+        sin = math.sin(angle)
+        if abs(sin) < 1e-12:
+            continue
+        bound = (distance - float(_support(np, geometry, angle, 0.0))) / sin
+        low, high = (max(low, bound), high) if sin < 0 else (low, min(high, bound))
+    return low, high
+
+
 def is_engaged(
     xp: Any,
     tip_pos: Any,
@@ -118,17 +164,14 @@ def is_engaged(
         geometry.tool_span[0], geometry.head_span[0] + dz
     )
     if geometry.kind == "slot":
-        lateral, along = tip_in_screw[..., 1], tip_in_screw[..., 0]
-    elif geometry.kind == "socket":
-        lateral = xp.sqrt(head_in_tool[..., 0] ** 2 + head_in_tool[..., 1] ** 2)
-        along = xp.zeros_like(lateral)
+        offset, turn = tip_in_screw, tip_yaw - screw_yaw
     else:
-        lateral, along = head_in_tool[..., 1], head_in_tool[..., 0]
+        offset, turn = head_in_tool, screw_yaw - tip_yaw
+    along = offset[..., 0] if geometry.kind != "socket" else xp.zeros_like(turn)
     yaw = obs_lib.yaw_error(xp, tip_yaw, screw_yaw, geometry.period)
     return (
         (overlap >= geometry.min_depth)
-        & (lateral >= geometry.lateral[0] - widening)
-        & (lateral <= geometry.lateral[1] + widening)
+        & inside_walls(xp, geometry, offset, turn, widening)
         & (along >= geometry.along[0])
         & (along <= geometry.along[1])
         & (yaw <= yaw_fit_limit(xp, geometry, widening))
@@ -200,14 +243,13 @@ def _colliding_geoms(model, body: str, field: str) -> list[int]:
 
 
 def _hex_head(model) -> dict[str, float]:
-    """The hex head's corner radius, half width across flats, half height, flat half length."""
+    """The hex head's corner radius, its span along z and the half length of a flat."""
     (head,) = _colliding_geoms(model, "screw", "geom_conaffinity")
     verts = _mesh_vertices(model, head)
     apothem = float(np.max(verts[:, 1]))  # the flats face +-y in the screw frame
     on_flat = verts[verts[:, 1] > apothem - 1e-9]
     return {
         "corner": float(np.max(np.hypot(verts[:, 0], verts[:, 1]))),
-        "apothem": apothem,
         "span": (float(np.min(verts[:, 2])), float(np.max(verts[:, 2]))),
         "flat_half": float(np.max(np.abs(on_flat[:, 0]))),
     }
@@ -227,7 +269,10 @@ def _slot_geometry(model, spec: ToolSpec) -> EngagementGeometry:
     halves = [v for v in pieces if not (v[:, 1].min() < 0.0 < v[:, 1].max())]
     everything = np.concatenate(pieces)
     head_span = (float(max(v[:, 2].max() for v in base)), float(everything[:, 2].max()))
-    slot_half = float(min(np.abs(v[:, 1]).min() for v in halves))
+    walls = tuple(
+        (math.copysign(math.pi / 2, v[:, 1].mean()), float(np.abs(v[:, 1]).min())) for v in halves
+    )
+    slot_half = min(distance for _, distance in walls)
     radius = float(np.max(np.hypot(everything[:, 0], everything[:, 1])))
     blade_w, blade_t = float(high[0]), float(high[1])
     tool_span = (float(low[2]), float(high[2]))
@@ -237,7 +282,7 @@ def _slot_geometry(model, spec: ToolSpec) -> EngagementGeometry:
         tool_span=tool_span,
         head_span=head_span,
         min_depth=_half_span(*tool_span, head_span),
-        lateral=(-(slot_half - blade_t), slot_half - blade_t),
+        walls=walls,
         along=(-radius, radius),
         fit=(blade_w, blade_t, slot_half),
         max_penetration=spec.max_penetration,
@@ -255,17 +300,17 @@ def _socket_geometry(model, spec: ToolSpec) -> EngagementGeometry:
             ceiling = min(ceiling, float(low[2]))
             continue
         inward = np.abs(_rotation(model.geom_quat[g]).T @ np.append(centre / radius, 0.0))
-        walls.append((radius - float(inward @ model.geom_size[g]), float(low[2])))
-    half_width = min(w[0] for w in walls)
-    tool_span = (min(w[1] for w in walls), ceiling)
-    clearance = half_width - head["apothem"]
+        face = radius - float(inward @ model.geom_size[g])
+        walls.append((math.atan2(centre[1], centre[0]), face, float(low[2])))
+    half_width = min(w[1] for w in walls)
+    tool_span = (min(w[2] for w in walls), ceiling)
     return EngagementGeometry(
         kind="socket",
         period=spec.symmetry_period,
         tool_span=tool_span,
         head_span=head["span"],
         min_depth=_half_span(*tool_span, head["span"]),
-        lateral=(-clearance, clearance),
+        walls=tuple((angle, face) for angle, face, _ in walls),
         along=(-math.inf, math.inf),
         fit=(head["corner"], half_width),
         max_penetration=spec.max_penetration,
@@ -294,7 +339,7 @@ def _jaws_geometry(model, spec: ToolSpec) -> EngagementGeometry:
         tool_span=tool_span,
         head_span=head["span"],
         min_depth=_half_span(*tool_span, head["span"]),
-        lateral=(lower + head["apothem"], pocket - head["apothem"]),
+        walls=((-math.pi / 2, -lower), (math.pi / 2, pocket)),
         along=(-math.inf, tips - head["flat_half"]),
         fit=(head["corner"], 0.5 * (mouth - lower)),
         max_penetration=spec.max_penetration,

@@ -42,18 +42,19 @@ def test_geometry_from_the_mjcf_is_the_documented(tool):
     np.testing.assert_allclose(np.multiply(g.tool_span, 1e3), tool_span, atol=1e-3)
     np.testing.assert_allclose(np.multiply(g.head_span, 1e3), head_span, atol=1e-3)
     assert g.min_depth * 1e3 == pytest.approx(min_depth, abs=1e-3)
-    np.testing.assert_allclose(np.multiply(g.lateral, 1e3), lateral, atol=1e-3)
+    np.testing.assert_allclose(np.multiply(eng.lateral_range(g), 1e3), lateral, atol=1e-3)
     assert g.along[1] * 1e3 == pytest.approx(along, abs=1e-3)
     assert math.degrees(eng.yaw_fit_limit(np, g)) == pytest.approx(fit, abs=0.01)
     assert g.max_penetration == tool_spec(tool).max_penetration
 
 
-def place(g, lift=0.0, lateral=0.0, along=0.0, turn=0.0, direction=0.0):
+def place(g, lift=0.0, lateral=0.0, along=0.0, turn=0.0, direction=math.pi / 2):
     """The tooltip pose (pos, yaw) that puts the screw at SCREW_POS where the offsets say.
 
     `lateral` and `along` are in the frame the tool's kind measures them in: the screw's
-    (slot: across and along the slot; socket: radial, toward `direction`), or the tool's
-    (jaws: the head's centre across and along the jaws). `lift` raises the tool; `turn` is
+    (slot: the blade across and along the slot) or the tool's (jaws: the head's centre
+    across and along the jaws; socket: the head's centre toward `direction`, by default a
+    flat's normal, as across the others). `lift` raises the tool; `turn` is
     its yaw relative to the screw. Arrays give a batch of poses.
     """
     lift, lateral, along, turn, direction = np.broadcast_arrays(
@@ -64,7 +65,8 @@ def place(g, lift=0.0, lateral=0.0, along=0.0, turn=0.0, direction=0.0):
     if g.kind == "slot":
         offset = obs_lib.rotate_z(np, SCREW_YAW, np.stack([along, lateral, zero], -1))
     elif g.kind == "socket":
-        offset = np.stack([lateral * np.cos(direction), lateral * np.sin(direction), zero], -1)
+        radial = np.stack([lateral * np.cos(direction), lateral * np.sin(direction), zero], -1)
+        offset = -obs_lib.rotate_z(np, tip_yaw, radial)
     else:
         offset = -obs_lib.rotate_z(np, tip_yaw, np.stack([along, lateral, zero], -1))
     return SCREW_POS + offset + np.stack([zero, zero, lift], -1), tip_yaw
@@ -89,17 +91,36 @@ def test_seated_is_engaged_and_every_limit_is_a_limit(tool):
     assert not engaged(g, lift=lift_for_overlap(g, g.min_depth - EPS))
     assert not engaged(g, lift=lift_for_overlap(g, 0.0005))
     # Lateral: inside the clearance on both sides, not past it.
-    low, high = g.lateral
-    for direction in (0.0, 2.2):
-        assert engaged(g, lateral=high - EPS, direction=direction)
-        assert not engaged(g, lateral=high + EPS, direction=direction)
-    if g.kind != "socket":
-        assert engaged(g, lateral=low + EPS) and not engaged(g, lateral=low - EPS)
+    low, high = eng.lateral_range(g)
+    assert engaged(g, lateral=high - EPS) and not engaged(g, lateral=high + EPS)
+    assert engaged(g, lateral=low + EPS) and not engaged(g, lateral=low - EPS)
     # Yaw: either way up to the fit limit.
     limit = eng.yaw_fit_limit(np, g)
     for sign in (1.0, -1.0):
         assert engaged(g, turn=sign * (limit - EPS_YAW))
         assert not engaged(g, turn=sign * (limit + EPS_YAW))
+
+
+def test_the_clearance_is_the_shapes_reach_toward_each_wall():
+    # The socket: 0.5 toward a flat, 0.5 / cos 30 deg toward a corner of the hole.
+    socket = geometry("ratchet_wrench")
+    flat = eng.lateral_range(socket)[1]
+    corner = flat / math.cos(math.pi / 6)
+    for toward_corner in (0.0, math.pi / 3, -2 * math.pi / 3):
+        assert engaged(socket, lateral=corner - EPS, direction=toward_corner)
+        assert not engaged(socket, lateral=corner + EPS, direction=toward_corner)
+    assert not engaged(socket, lateral=flat + EPS, direction=math.pi / 6)
+    # Turned 5 degrees (inside every fit limit), the head or the blade reaches further across.
+    turn = math.radians(5.0)
+    for tool in TOOLS:
+        g = geometry(tool)
+        high = eng.lateral_range(g)[1]
+        assert engaged(g, turn=turn) and not engaged(g, turn=turn, lateral=high - EPS)
+    blade = geometry("screwdriver")
+    w, t, s = blade.fit
+    room = s - (w * math.sin(turn) + t * math.cos(turn))
+    assert engaged(blade, turn=turn, lateral=room - EPS)
+    assert not engaged(blade, turn=turn, lateral=room + EPS)
 
 
 def test_the_blade_may_sit_anywhere_along_the_slot():
@@ -123,7 +144,7 @@ def test_the_head_must_lie_between_the_jaws():
 @pytest.mark.parametrize("tool", TOOLS)
 def test_penetration_widens_the_fit_up_to_the_bound(tool):
     g = geometry(tool)
-    high = g.lateral[1]
+    high = eng.lateral_range(g)[1]
     assert not engaged(g, lateral=high + 1e-4)
     assert engaged(g, lateral=high + 1e-4, depth_in=1.5e-4)
     assert engaged(g, lateral=high + g.max_penetration - EPS, depth_in=1.0)
@@ -146,7 +167,7 @@ def test_numpy_and_jax_agree(tool):
     tip, yaw = place(
         g,
         lift=rng.uniform(0.0, 1.5, count) * lift_for_overlap(g, g.min_depth),
-        lateral=around(max(np.abs(g.lateral))),
+        lateral=around(max(np.abs(eng.lateral_range(g)))),
         along=around(min(g.along[1], 6e-3)),
         turn=around(eng.yaw_fit_limit(np, g)),
         direction=rng.uniform(0.0, 2 * math.pi, count),
