@@ -16,7 +16,7 @@ from typing import Any
 
 from mjx_toolgym import _compat
 from mjx_toolgym.obs import FEATURES
-from mjx_toolgym.sac.networks import CRITIC_LAYOUTS
+from mjx_toolgym.sac.networks import CRITIC_LAYOUTS, MATMUL_DTYPES
 from mjx_toolgym.sac.schedules import LR_SCHEDULES
 from mjx_toolgym.sac.trainer import CUDA_GRAPHS, EVAL_SEED_BASE, LEARN_GATES
 from mjx_toolgym.sac.update import UPDATE_ORDERS
@@ -74,6 +74,10 @@ class TrainConfig:
         gradient work spent for nothing but no conditional in the step (`LEARN_GATES`).
       critic_layout: the twin critics' parameter layout, "stacked" (one `nn.vmap`-ed MLP)
         or "separate" (two MLPs, as brax's) (`CRITIC_LAYOUTS`); the same networks.
+      matmul_dtype: the dtype of the networks' matmul operands (`sac.networks.MATMUL_DTYPES`):
+        "float32" (the default), or "bfloat16" with float32 parameters and products. The
+        exported numpy policy computes in float32 either way.
+      critic_layernorm: a LayerNorm after each hidden layer of the critics (not the actor).
       hidden: sizes of the hidden layers of actor and critics (paper: 256, 256).
       normalize_obs: normalise observations with running statistics.
       features: what the networks see of the observation (`obs.FEATURES`). "raw": the
@@ -130,6 +134,8 @@ class TrainConfig:
     update_order: str = "sequential"
     learn_gate: str = "cond"
     critic_layout: str = "stacked"
+    matmul_dtype: str = "float32"
+    critic_layernorm: bool = False
     cuda_graphs: str = "xla"
     hidden: tuple[int, ...] = (256, 256)
     normalize_obs: bool = True
@@ -218,6 +224,7 @@ def make_train_config(**overrides: Any) -> TrainConfig:
     _check_counts(config)
     _check_learner(config)
     _check_late_learning(config)
+    _check_lean_learner(config)
     _check_sizes(config)
     # The task's options are the task config's to check (tasks.make_task_config).
     make_task_config(**task_overrides(config))
@@ -298,6 +305,12 @@ def _check_late_learning(config: TrainConfig) -> None:
             config.lr_final_fraction,
             "must be in [0, 1] (the final learning rate as a fraction of the starting one)",
         )
+
+
+def _check_lean_learner(config: TrainConfig) -> None:
+    """The matmul dtype and the critics' LayerNorm."""
+    if config.matmul_dtype not in MATMUL_DTYPES:
+        _fail("matmul_dtype", config.matmul_dtype, f"choose one of {', '.join(MATMUL_DTYPES)}")
 
 
 def _check_sizes(config: TrainConfig) -> None:

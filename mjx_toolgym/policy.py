@@ -4,10 +4,15 @@ This module imports neither jax nor mujoco, so a trained policy runs anywhere nu
 The file (`.npz`) holds the actor's dense layers, the normaliser of its inputs, and a JSON
 record of the format version, tool, anchor flag, observation layout, input encoding
 (`features`: the policy maps each observation through `obs.network_inputs` before its
-normaliser; a file without it is "raw"), the late-learning options of its run
+normaliser; a file without it is "raw"), the options of its run that shaped the actor
 (`eval_actor_tau`: 0 for the trained actor itself, else the rate of the moving average it
-is; `lr_schedule` and `lr_final_fraction`; a file without them is `OPTIONS_BEFORE_RECORD`),
-action scaling, architecture, the task it was trained on and package versions.
+is; `lr_schedule` and `lr_final_fraction`; `matmul_dtype`, the dtype of the JAX actor's
+matmul operands; a file without them is `OPTIONS_BEFORE_RECORD`), action scaling,
+architecture, the task it was trained on and package versions.
+
+The file's arrays are float32 and `NumpyPolicy` computes in float32 whatever the run's
+`matmul_dtype`: a policy trained with bfloat16 matmuls acts here at full precision, within
+bfloat16's rounding of the actor that was evaluated in training.
 
 The policies behind the results table ship with the package: `load_pretrained(tool)` loads
 one by name (`results/paper/policies/` in a source checkout, `mjx_toolgym/pretrained/` in
@@ -46,10 +51,11 @@ OPTIONS_BEFORE_RECORD = {
     "eval_actor_tau": 0.0,
     "lr_schedule": "constant",
     "lr_final_fraction": 0.1,
+    "matmul_dtype": "float32",
 }
-"""The late-learning options of a policy file that does not record them: it was written
+"""The recorded run options of a policy file that does not record them: it was written
 before they existed, so its run had their defaults (the trained actor, constant learning
-rates; tests/test_export.py checks these are `TrainConfig`'s defaults)."""
+rates, float32 matmuls; tests/test_export.py checks these are `TrainConfig`'s defaults)."""
 
 
 class PolicyFileError(ValueError):
@@ -121,6 +127,7 @@ def export_policy(
             "hidden": list(config.hidden),
             "activation": "relu",
             "output": "tanh(mean) of a tanh-Gaussian; the mean is the first half of the last layer",
+            "dtype": "float32",
         },
         "normalize_obs": bool(config.normalize_obs),
         "task_overrides": overrides,
@@ -160,7 +167,8 @@ class NumpyPolicy:
 
     Attributes:
       tool, anchor, observation_size, action_size, features, eval_actor_tau, lr_schedule,
-      lr_final_fraction, metadata.
+      lr_final_fraction, matmul_dtype (the training actor's; this one computes in float32),
+      metadata.
     """
 
     def __init__(self, arrays: dict[str, np.ndarray], metadata: dict[str, Any]):
@@ -174,6 +182,7 @@ class NumpyPolicy:
         self.eval_actor_tau = metadata.get("eval_actor_tau", before["eval_actor_tau"])
         self.lr_schedule = metadata.get("lr_schedule", before["lr_schedule"])
         self.lr_final_fraction = metadata.get("lr_final_fraction", before["lr_final_fraction"])
+        self.matmul_dtype = metadata.get("matmul_dtype", before["matmul_dtype"])
         count = len([k for k in arrays if k.startswith("kernel_")])
         self._layers = [(arrays[f"kernel_{i}"], arrays[f"bias_{i}"]) for i in range(count)]
         self._mean = arrays["norm_mean"]

@@ -335,3 +335,39 @@ def test_the_file_records_the_late_learning_options_and_older_files_read_as_off(
         "constant",
         0.1,
     )
+
+
+def test_a_bfloat16_actor_is_recorded_and_its_file_computes_in_float32(tmp_path):
+    from policy_files import write_policy
+
+    path = write_policy(tmp_path / "policy.npz", "normal_wrench", matmul_dtype="bfloat16")
+    policy = load_policy(path)
+    assert policy.matmul_dtype == "bfloat16"
+    assert policy.metadata["architecture"]["dtype"] == "float32"
+    obs = np.random.default_rng(0).normal(size=(5, 15))
+    assert policy(obs).dtype == np.float32
+    mean, log_std = policy.distribution(obs)
+    assert mean.dtype == log_std.dtype == np.float32
+    # The file's float32 layers are the JAX actor's at float32; its bfloat16 actor is close.
+    params = _actor_params_in(path)
+    for dtype, tolerance in (("float32", 1e-5), ("bfloat16", 0.05)):
+        nets = networks.make_networks(15, 4, (16, 16), matmul_dtype=dtype)
+        jax_mean, _ = jax.jit(nets.actor.apply)(params, jnp.asarray(obs, jnp.float32))
+        np.testing.assert_allclose(mean, jax_mean, rtol=tolerance, atol=tolerance)
+    assert load_policy(write_policy(tmp_path / "f32.npz", "normal_wrench")).matmul_dtype == (
+        "float32"
+    )
+
+
+def _actor_params_in(path):
+    """The actor's Flax params from a policy file's layers."""
+    with np.load(path) as data:
+        count = len([name for name in data.files if name.startswith("kernel_")])
+        mlp = {
+            f"Dense_{i}": {
+                "kernel": jnp.asarray(data[f"kernel_{i}"]),
+                "bias": jnp.asarray(data[f"bias_{i}"]),
+            }
+            for i in range(count)
+        }
+    return {"params": {"MLP_0": mlp}}

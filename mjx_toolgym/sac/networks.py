@@ -6,6 +6,7 @@ function here is pure and can be jitted by the caller.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -20,6 +21,33 @@ LOG_STD_MAX = 2.0
 
 Params = Any
 
+MATMUL_DTYPES = ("float32", "bfloat16")
+"""Values of `MLP.matmul_dtype` (`TrainConfig.matmul_dtype`)."""
+
+# bfloat16 operands, float32 products: the accumulation and everything after a matmul (bias,
+# activations, log-probabilities) stay float32.
+_float32_products = functools.partial(jax.lax.dot_general, preferred_element_type=jnp.float32)
+
+
+def _bfloat16_operands(inputs, kernel, bias, dtype=None):
+    """Flax's `promote_dtype` for bfloat16 matmuls: inputs and kernel cast, the bias kept."""
+    del dtype
+    return inputs.astype(jnp.bfloat16), kernel.astype(jnp.bfloat16), bias
+
+
+def _dense(width: int, matmul_dtype: str) -> nn.Dense:
+    """A Dense layer whose matmul runs in `matmul_dtype`; its params are float32 either way."""
+    if matmul_dtype == "float32":
+        return nn.Dense(width)
+    if matmul_dtype != "bfloat16":
+        raise ValueError(f"matmul_dtype={matmul_dtype!r} is not one of {', '.join(MATMUL_DTYPES)}")
+    return nn.Dense(
+        width,
+        dtype=jnp.bfloat16,
+        promote_dtype=_bfloat16_operands,
+        dot_general=_float32_products,
+    )
+
 
 class MLP(nn.Module):
     """A ReLU multilayer perceptron with a linear output layer.
@@ -27,16 +55,24 @@ class MLP(nn.Module):
     Attributes:
       hidden: widths of the hidden layers.
       out: width of the output.
+      layernorm: a LayerNorm (float32) after each hidden layer's matmul, before its ReLU.
+      matmul_dtype: the dtype of the layers' matmul operands (`MATMUL_DTYPES`); the
+        parameters and the products are float32 either way.
     """
 
     hidden: Sequence[int]
     out: int
+    layernorm: bool = False
+    matmul_dtype: str = "float32"
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for width in self.hidden:
-            x = nn.relu(nn.Dense(width)(x))
-        return nn.Dense(self.out)(x)
+            x = _dense(width, self.matmul_dtype)(x)
+            if self.layernorm:
+                x = nn.LayerNorm(dtype=jnp.float32)(x)
+            x = nn.relu(x)
+        return _dense(self.out, self.matmul_dtype)(x)
 
 
 class Actor(nn.Module):
@@ -45,15 +81,18 @@ class Actor(nn.Module):
     Attributes:
       action_size: dimension of the action.
       hidden: widths of the hidden layers.
+      matmul_dtype: the dtype of the matmuls' operands (`MATMUL_DTYPES`).
     """
 
     action_size: int
     hidden: Sequence[int] = (256, 256)
+    matmul_dtype: str = "float32"
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """Returns `(mean, log_std)`, each of shape `(..., action_size)`."""
-        mean, raw = jnp.split(MLP(self.hidden, 2 * self.action_size)(obs), 2, axis=-1)
+        """Returns `(mean, log_std)`, each of shape `(..., action_size)`, float32."""
+        mlp = MLP(self.hidden, 2 * self.action_size, matmul_dtype=self.matmul_dtype)
+        mean, raw = jnp.split(mlp(obs), 2, axis=-1)
         # A tanh rescale rather than a clip keeps a gradient at the bounds.
         log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (jnp.tanh(raw) + 1.0)
         return mean, log_std
@@ -73,18 +112,25 @@ class Critic(nn.Module):
         `nn.vmap` (batched matmuls); "separate": `n_critics` MLPs of their own (`q0`, `q1`,
         ...) whose outputs are concatenated, as brax builds them. The same functions either
         way; the layout only changes the kernels XLA gets (docs/BENCHMARKS.md measures it).
+      layernorm: a LayerNorm after each hidden layer's matmul (`MLP.layernorm`).
+      matmul_dtype: the dtype of the matmuls' operands (`MATMUL_DTYPES`).
     """
 
     hidden: Sequence[int] = (256, 256)
     n_critics: int = 2
     layout: str = "stacked"
+    layernorm: bool = False
+    matmul_dtype: str = "float32"
 
     @nn.compact
     def __call__(self, obs: jax.Array, action: jax.Array) -> jax.Array:
         """Returns the Q values, of shape `(..., n_critics)`."""
         x = jnp.concatenate([obs, action], axis=-1)
+        mlp = functools.partial(
+            MLP, self.hidden, 1, layernorm=self.layernorm, matmul_dtype=self.matmul_dtype
+        )
         if self.layout == "separate":
-            q = [MLP(self.hidden, 1, name=f"q{i}")(x) for i in range(self.n_critics)]
+            q = [mlp(name=f"q{i}")(x) for i in range(self.n_critics)]
             return jnp.concatenate(q, axis=-1)
         if self.layout != "stacked":
             raise ValueError(
@@ -98,7 +144,7 @@ class Critic(nn.Module):
             out_axes=-1,
             axis_size=self.n_critics,
         )
-        q = ensemble(self.hidden, 1)(x)
+        q = ensemble(self.hidden, 1, layernorm=self.layernorm, matmul_dtype=self.matmul_dtype)(x)
         return jnp.squeeze(q, axis=-2)
 
 
@@ -120,6 +166,8 @@ def make_networks(
     action_size: int,
     hidden: Sequence[int] = (256, 256),
     critic_layout: str = "stacked",
+    critic_layernorm: bool = False,
+    matmul_dtype: str = "float32",
 ) -> SACNetworks:
     """Builds the actor and critic modules.
 
@@ -129,6 +177,8 @@ def make_networks(
       action_size: dimension of the action.
       hidden: widths of the hidden layers of both networks.
       critic_layout: how the twin critics' parameters are laid out (`CRITIC_LAYOUTS`).
+      critic_layernorm: LayerNorm in the critics' hidden layers (the actor has none).
+      matmul_dtype: the dtype of both networks' matmul operands (`MATMUL_DTYPES`).
 
     Returns:
       The `SACNetworks`.
@@ -136,7 +186,10 @@ def make_networks(
     del obs_size
     hidden = tuple(hidden)
     return SACNetworks(
-        actor=Actor(action_size, hidden), critic=Critic(hidden, layout=critic_layout)
+        actor=Actor(action_size, hidden, matmul_dtype=matmul_dtype),
+        critic=Critic(
+            hidden, layout=critic_layout, layernorm=critic_layernorm, matmul_dtype=matmul_dtype
+        ),
     )
 
 

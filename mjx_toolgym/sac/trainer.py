@@ -27,6 +27,7 @@ from mjx_toolgym.sac.update import (
     Optimizers,
     eval_actor,
     init_eval_actor,
+    make_networks,
     make_optimizers,
     sac_gradient_step,
 )
@@ -402,7 +403,7 @@ def make_train_fns(
     input_fn = input_fn or (lambda obs: obs)
     probe = jax.ShapeDtypeStruct((1, env.observation_size), jnp.float32)
     input_size = jax.eval_shape(input_fn, probe).shape[-1]
-    nets = networks.make_networks(input_size, env.action_size, config.hidden, config.critic_layout)
+    nets = make_networks(config, input_size, env.action_size)
     parts = _Parts(
         config=config,
         nets=nets,

@@ -62,6 +62,18 @@ class Optimizers:
     alpha: optax.GradientTransformation = flax.struct.field(pytree_node=False)
 
 
+def make_networks(config: TrainConfig, input_size: int, action_size: int) -> networks.SACNetworks:
+    """The actor and critic modules of `config` (sizes, critic layout and LayerNorm, dtype)."""
+    return networks.make_networks(
+        input_size,
+        action_size,
+        config.hidden,
+        config.critic_layout,
+        config.critic_layernorm,
+        config.matmul_dtype,
+    )
+
+
 def make_optimizers(config: TrainConfig) -> Optimizers:
     """The run's Adam optimisers, the actor's and the critics' on `config.lr_schedule`.
 
