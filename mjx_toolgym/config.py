@@ -77,6 +77,9 @@ class TrainConfig:
       matmul_dtype: the dtype of the networks' matmul operands (`sac.networks.MATMUL_DTYPES`):
         "float32" (the default), or "bfloat16" with float32 parameters and products. The
         exported numpy policy computes in float32 either way.
+      n_step: the critics learn from n-step returns (1, the default: one-step); a window
+        stops at an episode's end: no bootstrap across a termination, a bootstrap from the
+        true final observation at a truncation (`sac.nstep`).
       critic_layernorm: a LayerNorm after each hidden layer of the critics (not the actor).
       hidden: sizes of the hidden layers of actor and critics (paper: 256, 256).
       normalize_obs: normalise observations with running statistics.
@@ -135,6 +138,7 @@ class TrainConfig:
     learn_gate: str = "cond"
     critic_layout: str = "stacked"
     matmul_dtype: str = "float32"
+    n_step: int = 1
     critic_layernorm: bool = False
     cuda_graphs: str = "xla"
     hidden: tuple[int, ...] = (256, 256)
@@ -308,9 +312,15 @@ def _check_late_learning(config: TrainConfig) -> None:
 
 
 def _check_lean_learner(config: TrainConfig) -> None:
-    """The matmul dtype and the critics' LayerNorm."""
+    """The matmul dtype, n-step returns and the critics' LayerNorm."""
     if config.matmul_dtype not in MATMUL_DTYPES:
         _fail("matmul_dtype", config.matmul_dtype, f"choose one of {', '.join(MATMUL_DTYPES)}")
+    if not 1 <= config.n_step <= config.episode_length:
+        _fail(
+            "n_step",
+            config.n_step,
+            f"must be in [1, episode_length={config.episode_length}] (1: one-step returns)",
+        )
 
 
 def _check_sizes(config: TrainConfig) -> None:

@@ -213,7 +213,9 @@ def check_memory(
     from mjx_toolgym.sac import replay
 
     obs_size, action_size = fns.env.observation_size, fns.env.action_size
-    buffer_bytes = replay.buffer_nbytes(config.buffer_capacity, obs_size, action_size)
+    buffer_bytes = replay.buffer_nbytes(
+        config.buffer_capacity, obs_size, action_size, discounted=config.n_step > 1
+    )
     env_bytes = env_batch_nbytes(env_state_shape)
     print(
         f"devices: {num_devices} x {device.platform} ({device.device_kind}); replay buffer "

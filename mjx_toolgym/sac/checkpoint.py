@@ -16,7 +16,7 @@ import orbax.checkpoint as ocp
 
 from mjx_toolgym.sac.trainer import TrainState
 
-LATER_FIELDS = ("eval_actor_params",)
+LATER_FIELDS = ("eval_actor_params", "nstep_window")
 """`TrainState` fields added after checkpoints were first written, each None while its option
 is off. Orbax records a None as a key that a restore must match, so a checkpoint leaves such
 a field out while it is None: the checkpoints of runs without the option are then the ones

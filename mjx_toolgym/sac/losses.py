@@ -36,6 +36,8 @@ def critic_target(
     """The soft Bellman target of `critic_loss`.
 
     `r + discount * bootstrap_mask * (min_i Q'_i(s', a') - alpha * log pi(a'|s'))`, `a' ~ pi(s')`.
+    For n-step transitions `r` is their discounted return and `discount` each one's
+    `Transition.discount`.
 
     Args:
       target_critic_params: the target critic's variables.
@@ -44,7 +46,7 @@ def critic_target(
       batch: transitions, leading axis `B`.
       key: PRNG key for `a'`.
       networks: the modules.
-      discount: the discount factor.
+      discount: the discount factor, or each transition's bootstrap factor, `(B,)`.
 
     Returns:
       The target, `(B,)`, without gradient.
@@ -76,7 +78,7 @@ def critic_loss(
       batch: transitions, leading axis `B`.
       key: PRNG key for the next action.
       networks: the modules.
-      discount: the discount factor.
+      discount: the discount factor, or each transition's bootstrap factor, `(B,)`.
 
     Returns:
       `(loss, aux)` with `aux["q"]` the mean online Q and `aux["target"]` the mean target.

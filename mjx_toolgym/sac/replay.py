@@ -27,6 +27,9 @@ class Transition:
         `(obs_size,)`.
       terminated: 1.0 where the episode reached a terminal state, `()`.
       truncated: 1.0 where the episode was cut off (time limit), `()`.
+      discount: the factor of the bootstrapped value, `()`, for transitions that span
+        several env steps (`sac.nstep`: `discount ** steps`); None: one env step, whose
+        factor is the run's discount.
     """
 
     obs: jax.Array
@@ -35,6 +38,7 @@ class Transition:
     next_obs: jax.Array
     terminated: jax.Array
     truncated: jax.Array
+    discount: jax.Array | None = None
 
 
 @struct.dataclass
@@ -48,11 +52,13 @@ class ReplayState:
 
     Attributes:
       rows: `(capacity, 2 * obs_size + action_size + 3)` float32; each row is
-        `[obs, action, reward, next_obs, terminated, truncated]`.
+        `[obs, action, reward, next_obs, terminated, truncated]`, and `discount` after
+        them when `discounted`.
       insert_pos: the row the next insert starts at (int32 scalar).
       size: how many rows hold data (int32 scalar, at most `capacity`).
       obs_size: dimension of the observation (static).
       action_size: dimension of the action (static).
+      discounted: the rows carry `Transition.discount` (static; n-step transitions).
     """
 
     rows: jax.Array
@@ -60,21 +66,22 @@ class ReplayState:
     size: jax.Array
     obs_size: int = struct.field(pytree_node=False)
     action_size: int = struct.field(pytree_node=False)
+    discounted: bool = struct.field(pytree_node=False, default=False)
 
     @property
     def data(self) -> Transition:
         """Every row as a `Transition` (leading axis `capacity`)."""
-        return unpack(self.rows, self.obs_size, self.action_size)
+        return unpack(self.rows, self.obs_size, self.action_size, self.discounted)
 
 
-def row_width(obs_size: int, action_size: int) -> int:
-    """Floats per packed row: two observations, an action and three scalars."""
-    return 2 * obs_size + action_size + 3
+def row_width(obs_size: int, action_size: int, discounted: bool = False) -> int:
+    """Floats per packed row: two observations, an action, three scalars (and a discount)."""
+    return 2 * obs_size + action_size + 3 + int(discounted)
 
 
-def buffer_nbytes(capacity: int, obs_size: int, action_size: int) -> int:
+def buffer_nbytes(capacity: int, obs_size: int, action_size: int, discounted: bool = False) -> int:
     """Bytes of the buffer's data array."""
-    return capacity * _FLOAT32_BYTES * row_width(obs_size, action_size)
+    return capacity * _FLOAT32_BYTES * row_width(obs_size, action_size, discounted)
 
 
 def pack(batch: Transition) -> jax.Array:
@@ -87,10 +94,14 @@ def pack(batch: Transition) -> jax.Array:
         batch.terminated[:, None],
         batch.truncated[:, None],
     )
+    if batch.discount is not None:
+        columns += (batch.discount[:, None],)
     return jnp.concatenate([c.astype(jnp.float32) for c in columns], axis=1)
 
 
-def unpack(rows: jax.Array, obs_size: int, action_size: int) -> Transition:
+def unpack(
+    rows: jax.Array, obs_size: int, action_size: int, discounted: bool = False
+) -> Transition:
     """The inverse of `pack`: `(n, row_width)` rows as a `Transition`."""
     a = obs_size
     b = a + action_size
@@ -101,16 +112,20 @@ def unpack(rows: jax.Array, obs_size: int, action_size: int) -> Transition:
         next_obs=rows[:, b + 1 : b + 1 + obs_size],
         terminated=rows[:, b + 1 + obs_size],
         truncated=rows[:, b + 2 + obs_size],
+        discount=rows[:, b + 3 + obs_size] if discounted else None,
     )
 
 
-def init_replay(capacity: int, obs_size: int, action_size: int) -> ReplayState:
+def init_replay(
+    capacity: int, obs_size: int, action_size: int, discounted: bool = False
+) -> ReplayState:
     """An empty buffer of `capacity` rows.
 
     Args:
       capacity: number of transitions held.
       obs_size: dimension of the observation.
       action_size: dimension of the action.
+      discounted: hold `Transition.discount` too (a run with `n_step` above 1).
 
     Returns:
       A `ReplayState` of zeros with `size == insert_pos == 0`.
@@ -122,11 +137,12 @@ def init_replay(capacity: int, obs_size: int, action_size: int) -> ReplayState:
         raise ValueError(f"replay capacity must be positive, got {capacity}")
     zero = jnp.zeros((), jnp.int32)
     return ReplayState(
-        rows=jnp.zeros((capacity, row_width(obs_size, action_size)), jnp.float32),
+        rows=jnp.zeros((capacity, row_width(obs_size, action_size, discounted)), jnp.float32),
         insert_pos=zero,
         size=zero,
         obs_size=obs_size,
         action_size=action_size,
+        discounted=discounted,
     )
 
 
@@ -181,7 +197,7 @@ def sample(state: ReplayState, key: jax.Array, batch_size: int) -> Transition:
       A `Transition` with leading axis `batch_size`.
     """
     (rows,) = sample_rows(state, key, 1, batch_size)
-    return unpack(rows, state.obs_size, state.action_size)
+    return unpack(rows, state.obs_size, state.action_size, state.discounted)
 
 
 def sample_rows(state: ReplayState, key: jax.Array, num_batches: int, batch_size: int) -> jax.Array:

@@ -27,18 +27,20 @@ def gradient_step_horizon(config: TrainConfig) -> int:
     The trainer runs `num_epochs * steps_per_epoch` steps of all `num_envs` envs (the last
     epoch may pass `total_steps`). After the env step that brings the buffer to
     `max(learning_starts, batch_size)` transitions, the first at step
-    `ceil(max(learning_starts, batch_size) / num_envs)` (1-based), every env step takes
-    `grad_steps_per_env_step` gradient steps:
+    `ceil(max(learning_starts, batch_size) / num_envs) + n_step - 1` (1-based: n-step
+    transitions enter the buffer `n_step - 1` env steps late, `sac.nstep`), every env step
+    takes `grad_steps_per_env_step` gradient steps:
 
         horizon = grad_steps_per_env_step
                   * max(0, num_epochs * steps_per_epoch
-                           - ceil(max(learning_starts, batch_size) / num_envs) + 1)
+                           - ceil(max(learning_starts, batch_size) / num_envs) - n_step + 2)
 
     (Transitions of rolled-back non-finite physics steps never enter the buffer; a run with
     any starts learning later and ends a little short of the horizon.)
     """
     env_steps = config.num_epochs * config.steps_per_epoch
     first = max(1, math.ceil(max(config.learning_starts, config.batch_size) / config.num_envs))
+    first += config.n_step - 1
     return config.grad_steps_per_env_step * max(0, env_steps - first + 1)
 
 

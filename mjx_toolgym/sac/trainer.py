@@ -20,7 +20,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
-from mjx_toolgym.sac import networks, replay
+from mjx_toolgym.sac import networks, nstep, replay
 from mjx_toolgym.sac.update import (
     LEARN_METRICS,
     LEARNER_FIELDS,
@@ -89,7 +89,8 @@ class TrainState:
 
     `eval_actor_params` is the moving average of the actor that is evaluated and exported
     when `TrainConfig.eval_actor_tau` is on (`update.average_actor`), and None, no leaf at
-    all, when it is off.
+    all, when it is off. `nstep_window` holds each env's last steps while `TrainConfig.n_step`
+    is above 1 (`sac.nstep`), and is None otherwise.
     """
 
     actor_params: Any
@@ -107,6 +108,7 @@ class TrainState:
     env_steps: jax.Array
     grad_steps: jax.Array
     eval_actor_params: Any = None
+    nstep_window: Any = None
 
 
 @flax.struct.dataclass
@@ -185,13 +187,16 @@ def _init(parts: _Parts, key: jax.Array) -> TrainState:
         critic_opt=parts.optimizers.critic.init(critic_params),
         alpha_opt=parts.optimizers.alpha.init(log_alpha),
         normalizer=networks.init_normalizer(parts.input_size),
-        replay=replay.init_replay(config.buffer_capacity, obs_size, action_size),
+        replay=replay.init_replay(
+            config.buffer_capacity, obs_size, action_size, discounted=config.n_step > 1
+        ),
         env_state=env_state,
         episode_return=jnp.zeros((config.num_envs,)),
         key=key,
         env_steps=jnp.zeros((), jnp.int32),
         grad_steps=jnp.zeros((), jnp.int32),
         eval_actor_params=init_eval_actor(config, actor_params),
+        nstep_window=nstep.init_window(config.n_step, config.num_envs, obs_size, action_size),
     )
 
 
@@ -201,8 +206,9 @@ def _gradient_steps(parts: _Parts, state: TrainState, key: jax.Array):
 
     def gradient_step(state: TrainState, key_and_rows: tuple[jax.Array, jax.Array]):
         key, rows = key_and_rows
+        buffer = state.replay
         sampled = parts.constrain(
-            replay.unpack(rows, state.replay.obs_size, state.replay.action_size)
+            replay.unpack(rows, buffer.obs_size, buffer.action_size, buffer.discounted)
         )
         batch = sampled.replace(
             obs=parts.inputs(state.normalizer, sampled.obs),
@@ -276,6 +282,9 @@ def _env_step(parts: _Parts, state: TrainState, _):
     # A non-finite physics step was rolled back and truncated; its transition says nothing
     # about the dynamics, so it never enters the buffer (its reward is finite regardless).
     valid = next_env_state.metrics["nonfinite"] == 0
+    window = state.nstep_window
+    if window is not None:
+        window, transition, valid = nstep.advance(window, transition, valid, config.discount)
     new_replay = replay.insert(state.replay, transition, keep=valid)
     normalizer = (
         networks.update_normalizer(state.normalizer, inputs)
@@ -291,6 +300,7 @@ def _env_step(parts: _Parts, state: TrainState, _):
         episode_return=jnp.where(done > 0, 0.0, episode_return),
         key=key,
         env_steps=state.env_steps + config.num_envs,
+        nstep_window=window,
     )
     state, learn_metrics = _learn(parts, state, learn_key)
     step_metrics = {

@@ -148,7 +148,7 @@ def sac_gradient_step(
         batch,
         critic_key,
         nets,
-        config.discount,
+        config.discount if batch.discount is None else batch.discount,
     )
     updates, critic_opt = optimizers.critic.update(critic_grads, state.critic_opt)
     critic_params = optax.apply_updates(state.critic_params, updates)
