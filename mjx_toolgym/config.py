@@ -19,7 +19,7 @@ from mjx_toolgym.obs import FEATURES
 from mjx_toolgym.sac.networks import CRITIC_LAYOUTS, MATMUL_DTYPES
 from mjx_toolgym.sac.schedules import LR_SCHEDULES
 from mjx_toolgym.sac.trainer import CUDA_GRAPHS, EVAL_SEED_BASE, LEARN_GATES
-from mjx_toolgym.sac.update import UPDATE_ORDERS
+from mjx_toolgym.sac.update import LEARNERS, UPDATE_ORDERS
 from mjx_toolgym.tasks import TOOLS, make_task_config, task_overrides
 
 
@@ -74,6 +74,10 @@ class TrainConfig:
         gradient work spent for nothing but no conditional in the step (`LEARN_GATES`).
       critic_layout: the twin critics' parameter layout, "stacked" (one `nn.vmap`-ed MLP)
         or "separate" (two MLPs, as brax's) (`CRITIC_LAYOUTS`); the same networks.
+      learner: how a gradient step is built (`sac.update.LEARNERS`): "plain" (the default),
+        or "fused" (`sac.fused`: the same maths in fewer GPU kernels: one actor forward
+        over s and s', the online and target critics in one call, Adam and Polyak on flat
+        parameter vectors).
       matmul_dtype: the dtype of the networks' matmul operands (`sac.networks.MATMUL_DTYPES`):
         "float32" (the default), or "bfloat16" with float32 parameters and products. The
         exported numpy policy computes in float32 either way.
@@ -137,6 +141,7 @@ class TrainConfig:
     update_order: str = "sequential"
     learn_gate: str = "cond"
     critic_layout: str = "stacked"
+    learner: str = "plain"
     matmul_dtype: str = "float32"
     n_step: int = 1
     critic_layernorm: bool = False
@@ -312,7 +317,9 @@ def _check_late_learning(config: TrainConfig) -> None:
 
 
 def _check_lean_learner(config: TrainConfig) -> None:
-    """The matmul dtype, n-step returns and the critics' LayerNorm."""
+    """The gradient step's build, the matmul dtype, n-step returns, the critics' LayerNorm."""
+    if config.learner not in LEARNERS:
+        _fail("learner", config.learner, f"choose one of {', '.join(LEARNERS)}")
     if config.matmul_dtype not in MATMUL_DTYPES:
         _fail("matmul_dtype", config.matmul_dtype, f"choose one of {', '.join(MATMUL_DTYPES)}")
     if not 1 <= config.n_step <= config.episode_length:

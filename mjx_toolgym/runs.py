@@ -156,6 +156,7 @@ RESUMABLE_SETTINGS = frozenset(
         "xla_deterministic",
         "cuda_graphs",
         "devices",
+        "learner",
     }
 )
 """Settings a run may change when it is resumed or extended (train longer, checkpoint more

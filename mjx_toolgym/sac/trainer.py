@@ -29,7 +29,7 @@ from mjx_toolgym.sac.update import (
     init_eval_actor,
     make_networks,
     make_optimizers,
-    sac_gradient_step,
+    scan_gradient_steps,
 )
 
 if TYPE_CHECKING:  # the settings' dataclass sits above the algorithm (mjx_toolgym.config)
@@ -204,17 +204,15 @@ def _gradient_steps(parts: _Parts, state: TrainState, key: jax.Array):
     """The env step's `grad_steps_per_env_step` gradient steps, scanned."""
     config = parts.config
 
-    def gradient_step(state: TrainState, key_and_rows: tuple[jax.Array, jax.Array]):
-        key, rows = key_and_rows
+    def prepare(rows: jax.Array) -> replay.Transition:
         buffer = state.replay
         sampled = parts.constrain(
             replay.unpack(rows, buffer.obs_size, buffer.action_size, buffer.discounted)
         )
-        batch = sampled.replace(
+        return sampled.replace(
             obs=parts.inputs(state.normalizer, sampled.obs),
             next_obs=parts.inputs(state.normalizer, sampled.next_obs),
         )
-        return sac_gradient_step(config, parts.nets, parts.optimizers, state, batch, key)
 
     # Every batch of this env step is drawn in one gather before the scan (the buffer is
     # fixed during it), so the gradient steps do not wait on a gather each.
@@ -223,7 +221,9 @@ def _gradient_steps(parts: _Parts, state: TrainState, key: jax.Array):
         state.replay, sample_key, config.grad_steps_per_env_step, config.batch_size
     )
     keys = jax.random.split(step_key, config.grad_steps_per_env_step)
-    state, metrics = jax.lax.scan(gradient_step, state, (keys, rows))
+    state, metrics = scan_gradient_steps(
+        config, parts.nets, parts.optimizers, state, prepare, keys, rows
+    )
     return state, jax.tree_util.tree_map(jnp.mean, metrics)
 
 

@@ -9,6 +9,7 @@ best-policy selection and the exported policy use (`eval_actor`).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import flax.struct
@@ -16,13 +17,16 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from mjx_toolgym.sac import losses, networks, replay, schedules
+from mjx_toolgym.sac import fused, losses, networks, replay, schedules
 
 if TYPE_CHECKING:  # the settings' dataclass sits above the algorithm (mjx_toolgym.config)
     from mjx_toolgym.config import TrainConfig
 
 UPDATE_ORDERS = ("sequential", "simultaneous")
 """Values of `TrainConfig.update_order`."""
+LEARNERS = ("plain", "fused")
+"""Values of `TrainConfig.learner`: `sac_gradient_step`, or `sac.fused`'s step (the same maths
+in fewer kernels)."""
 LEARNER_FIELDS = (
     "actor_params",
     "critic_params",
@@ -187,6 +191,42 @@ def sac_gradient_step(
         "entropy": actor_aux["entropy"],
     }
     return state, metrics
+
+
+def scan_gradient_steps(
+    config: TrainConfig,
+    nets: networks.SACNetworks,
+    optimizers: Optimizers,
+    state: Any,
+    prepare: Callable[[jax.Array], replay.Transition],
+    keys: jax.Array,
+    rows: jax.Array,
+) -> tuple[Any, dict[str, jax.Array]]:
+    """An env step's gradient steps, scanned over `(keys, rows)`, by `config.learner`.
+
+    Args:
+      config: the run's settings.
+      nets: the modules.
+      optimizers: their optax transformations.
+      state: the train state before the steps.
+      prepare: maps one batch's packed replay rows to its `Transition` of network inputs.
+      keys: one PRNG key per gradient step, leading axis `U`.
+      rows: the batches' packed rows, leading axis `U`.
+
+    Returns:
+      The state after the `U` steps and each step's metrics (leading axis `U`).
+    """
+    if config.learner == "fused":
+        target_entropy = target_entropy_at(config, state.env_steps)
+        return fused.scan_gradient_steps(
+            config, nets, optimizers, state, prepare, keys, rows, target_entropy
+        )
+
+    def gradient_step(state: Any, key_and_rows: tuple[jax.Array, jax.Array]):
+        key, batch_rows = key_and_rows
+        return sac_gradient_step(config, nets, optimizers, state, prepare(batch_rows), key)
+
+    return jax.lax.scan(gradient_step, state, (keys, rows))
 
 
 LEARN_METRICS = ("critic_loss", "actor_loss", "alpha_loss", "q", "entropy")
