@@ -20,9 +20,18 @@ from mjx_toolgym.sac.update import UPDATE_ORDERS
 WARMUPS = ("uniform", "policy")
 """`--train-warmup`: what the project's SAC does before `learning_starts` (brax: its policy)."""
 
-VARIANT_FIELDS = ("update_order", "learn_gate", "critic_layout", "cuda_graphs", "impl")
+VARIANT_FIELDS = (
+    "update_order",
+    "learn_gate",
+    "critic_layout",
+    "cuda_graphs",
+    "impl",
+    "learner",
+    "matmul_dtype",
+)
 """`TrainConfig` fields that `--train-variant` may change: how the step is built, not what
-it learns."""
+it learns (`matmul_dtype` rounds the matmuls' operands, so it learns from the same maths
+at bfloat16's precision)."""
 
 
 def train_settings(args: argparse.Namespace) -> dict[str, Any]:
