@@ -284,9 +284,7 @@ class ToolEnv(Env):
         observation, reward, metrics = self._measure(data, info)
         metrics["nonfinite"] = 1.0 - finite.astype(jnp.float32)
         # A new episode (episode_step 0, as reset and the auto-reset leave it) starts afresh.
-        deepest = jnp.where(
-            info["episode_step"] > 0, state.metrics["deepest_penetration"], 0.0
-        )
+        deepest = jnp.where(info["episode_step"] > 0, state.metrics["deepest_penetration"], 0.0)
         metrics["deepest_penetration"] = jnp.maximum(deepest, metrics["penetration"])
         episode_step = info["episode_step"] + 1
         terminated = (metrics["success"] > 0) & self.config.success_terminates & finite

@@ -20,15 +20,16 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
-from mjx_toolgym.sac import networks, replay
+from mjx_toolgym.sac import networks, nstep, replay
 from mjx_toolgym.sac.update import (
     LEARN_METRICS,
     LEARNER_FIELDS,
     Optimizers,
     eval_actor,
     init_eval_actor,
+    make_networks,
     make_optimizers,
-    sac_gradient_step,
+    scan_gradient_steps,
 )
 
 if TYPE_CHECKING:  # the settings' dataclass sits above the algorithm (mjx_toolgym.config)
@@ -88,7 +89,8 @@ class TrainState:
 
     `eval_actor_params` is the moving average of the actor that is evaluated and exported
     when `TrainConfig.eval_actor_tau` is on (`update.average_actor`), and None, no leaf at
-    all, when it is off.
+    all, when it is off. `nstep_window` holds each env's last steps while `TrainConfig.n_step`
+    is above 1 (`sac.nstep`), and is None otherwise.
     """
 
     actor_params: Any
@@ -106,6 +108,7 @@ class TrainState:
     env_steps: jax.Array
     grad_steps: jax.Array
     eval_actor_params: Any = None
+    nstep_window: Any = None
 
 
 @flax.struct.dataclass
@@ -184,13 +187,16 @@ def _init(parts: _Parts, key: jax.Array) -> TrainState:
         critic_opt=parts.optimizers.critic.init(critic_params),
         alpha_opt=parts.optimizers.alpha.init(log_alpha),
         normalizer=networks.init_normalizer(parts.input_size),
-        replay=replay.init_replay(config.buffer_capacity, obs_size, action_size),
+        replay=replay.init_replay(
+            config.buffer_capacity, obs_size, action_size, discounted=config.n_step > 1
+        ),
         env_state=env_state,
         episode_return=jnp.zeros((config.num_envs,)),
         key=key,
         env_steps=jnp.zeros((), jnp.int32),
         grad_steps=jnp.zeros((), jnp.int32),
         eval_actor_params=init_eval_actor(config, actor_params),
+        nstep_window=nstep.init_window(config.n_step, config.num_envs, obs_size, action_size),
     )
 
 
@@ -198,16 +204,15 @@ def _gradient_steps(parts: _Parts, state: TrainState, key: jax.Array):
     """The env step's `grad_steps_per_env_step` gradient steps, scanned."""
     config = parts.config
 
-    def gradient_step(state: TrainState, key_and_rows: tuple[jax.Array, jax.Array]):
-        key, rows = key_and_rows
+    def prepare(rows: jax.Array) -> replay.Transition:
+        buffer = state.replay
         sampled = parts.constrain(
-            replay.unpack(rows, state.replay.obs_size, state.replay.action_size)
+            replay.unpack(rows, buffer.obs_size, buffer.action_size, buffer.discounted)
         )
-        batch = sampled.replace(
+        return sampled.replace(
             obs=parts.inputs(state.normalizer, sampled.obs),
             next_obs=parts.inputs(state.normalizer, sampled.next_obs),
         )
-        return sac_gradient_step(config, parts.nets, parts.optimizers, state, batch, key)
 
     # Every batch of this env step is drawn in one gather before the scan (the buffer is
     # fixed during it), so the gradient steps do not wait on a gather each.
@@ -216,7 +221,9 @@ def _gradient_steps(parts: _Parts, state: TrainState, key: jax.Array):
         state.replay, sample_key, config.grad_steps_per_env_step, config.batch_size
     )
     keys = jax.random.split(step_key, config.grad_steps_per_env_step)
-    state, metrics = jax.lax.scan(gradient_step, state, (keys, rows))
+    state, metrics = scan_gradient_steps(
+        config, parts.nets, parts.optimizers, state, prepare, keys, rows
+    )
     return state, jax.tree_util.tree_map(jnp.mean, metrics)
 
 
@@ -275,6 +282,9 @@ def _env_step(parts: _Parts, state: TrainState, _):
     # A non-finite physics step was rolled back and truncated; its transition says nothing
     # about the dynamics, so it never enters the buffer (its reward is finite regardless).
     valid = next_env_state.metrics["nonfinite"] == 0
+    window = state.nstep_window
+    if window is not None:
+        window, transition, valid = nstep.advance(window, transition, valid, config.discount)
     new_replay = replay.insert(state.replay, transition, keep=valid)
     normalizer = (
         networks.update_normalizer(state.normalizer, inputs)
@@ -290,6 +300,7 @@ def _env_step(parts: _Parts, state: TrainState, _):
         episode_return=jnp.where(done > 0, 0.0, episode_return),
         key=key,
         env_steps=state.env_steps + config.num_envs,
+        nstep_window=window,
     )
     state, learn_metrics = _learn(parts, state, learn_key)
     step_metrics = {
@@ -402,7 +413,7 @@ def make_train_fns(
     input_fn = input_fn or (lambda obs: obs)
     probe = jax.ShapeDtypeStruct((1, env.observation_size), jnp.float32)
     input_size = jax.eval_shape(input_fn, probe).shape[-1]
-    nets = networks.make_networks(input_size, env.action_size, config.hidden, config.critic_layout)
+    nets = make_networks(config, input_size, env.action_size)
     parts = _Parts(
         config=config,
         nets=nets,
