@@ -49,6 +49,7 @@ PHYSICS_LABELS = {"mujoco": "MuJoCo", "mjx": "MJX"}
 OUTCOMES = ("success", "pos_error", "yaw_error", "length")
 """Per-instance outcomes: engaged at the end, final errors (m, rad), control steps taken."""
 SAMPLED_SUFFIX = " (sampled actions)"
+RANDOMIZED_SUFFIX = " (randomized)"
 
 Controller = Callable[[Any], Any]
 Episode = dict[str, np.ndarray]
@@ -319,7 +320,17 @@ class SampledActions:
         return self.policy.sample(observation, self.rng)
 
 
+def trained_randomized(policy: Any) -> bool:
+    """Whether a loaded policy was trained on the physics randomisation (its file says)."""
+    recorded = policy.metadata.get("task_overrides", {}).get("randomize", "none")
+    return randomize.resolve(recorded).enabled
+
+
 def policy_label(policy: Any) -> str:
-    """The result label of a loaded policy: "SAC", or "SAC w/o anchor" for anchor=False."""
+    """The result label of a loaded policy: "SAC", or "SAC w/o anchor" for anchor=False;
+    `RANDOMIZED_SUFFIX` for one trained on the physics randomisation, so that it is a row
+    of its own beside the same method trained without it."""
     label = "SAC" if policy.anchor else "SAC w/o anchor"
+    if trained_randomized(policy):
+        label += RANDOMIZED_SUFFIX
     return label + SAMPLED_SUFFIX if isinstance(policy, SampledActions) else label
