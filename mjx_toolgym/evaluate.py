@@ -3,6 +3,7 @@
     python -m mjx_toolgym.evaluate --baseline pc --baseline pc_prior --tool all
     python -m mjx_toolgym.evaluate --policy runs/a/policy.npz --policy runs/b/policy.npz
     python -m mjx_toolgym.evaluate --pretrained screwdriver --pretrained-seeds 0 1 2
+    python -m mjx_toolgym.evaluate --pretrained normal_wrench --shift --out runs/shift
 
 A learned policy, one exported file per training seed (`--policy`, or `--pretrained` for the
 shipped ones), is tested on the protocol's 100 fixed instances per seed, a baseline on 300
@@ -20,7 +21,9 @@ the success spread is the standard deviation over runs.
 Writes `results.md`, `results.csv`, `results.json` and `success_bars.png` to `--out` (and
 nothing else) and prints the Markdown table. An earlier evaluation's four files there are
 kept, renamed by their time (`results.20250101T120000.md`, ...) just before the new ones are
-written; other files there are left alone. Bad input gets
+written; other files there are left alone. `--shift` runs the same instances under shifted
+physics instead (`mjx_toolgym.evaluation.shift`) and writes `shift.md`, `shift.csv`,
+`shift.json` and `shift_heatmap.png`. Bad input gets
 one line on stderr naming the option, the value and the fix, and exit code 2.
 """
 
@@ -44,6 +47,7 @@ from mjx_toolgym._cli import (
     program_name,
 )
 from mjx_toolgym.baselines import BASELINE_LABELS, BASELINES
+from mjx_toolgym.evaluation import shift
 from mjx_toolgym.evaluation.protocol import (
     BASELINE_INSTANCES,
     PHYSICS,
@@ -188,6 +192,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="mujoco (classic, the reference), mjx, or both (adds the sim-to-sim gap); "
         "default mujoco",
     )
+    shift.add_arguments(parser)
     return parser
 
 
@@ -446,12 +451,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
         physics = _physics_of(args.physics)
+        shift.check_options(args)
         # Before any episode runs: a folder that cannot be written fails now, not after them.
         out = check_out_dir("--out", args.out)
         jobs = plan_jobs(args)
     except (UsageError, ValueError) as err:
         print_error(PROG, err)
         return 2
+    command = " ".join([program_name(PROG), *map(shlex.quote, argv)])
+    if args.shift:
+        return shift.run_command(jobs, out, command)
     if "mjx" in physics:
         enable_compile_cache()
     rows = run_jobs(jobs, physics)
@@ -461,7 +470,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(
             f"the earlier evaluation's files in {out} are kept as {', '.join(k.name for k in kept)}"
         )
-    command = " ".join([program_name(PROG), *map(shlex.quote, argv)])
     table = write_results(out, rows, command)
     print(f"\n{table}\n\nwrote {', '.join(str(out / f) for f in RESULT_FILES)}")
     return 0
