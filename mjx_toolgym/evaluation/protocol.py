@@ -67,6 +67,7 @@ final errors (m, rad), the control steps taken."""
 ENV_OUTCOMES = ("engaged", "penetration", "deepest_penetration", "pos_error", "yaw_error")
 """The outcomes read from the env as the episode ends (`info` in classic, `metrics` in MJX)."""
 SAMPLED_SUFFIX = " (sampled actions)"
+RANDOMIZED_SUFFIX = " (randomized)"
 
 Controller = Callable[[Any], Any]
 Episode = dict[str, np.ndarray]
@@ -362,7 +363,17 @@ class SampledActions:
         return self.policy.sample(observation, self.rng)
 
 
+def trained_randomized(policy: Any) -> bool:
+    """Whether a loaded policy was trained on the physics randomisation (its file says)."""
+    recorded = policy.metadata.get("task_overrides", {}).get("randomize", "none")
+    return randomize.resolve(recorded).enabled
+
+
 def policy_label(policy: Any) -> str:
-    """The result label of a loaded policy: "SAC", or "SAC w/o anchor" for anchor=False."""
+    """The result label of a loaded policy: "SAC", or "SAC w/o anchor" for anchor=False;
+    `RANDOMIZED_SUFFIX` for one trained on the physics randomisation, so that it is a row
+    of its own beside the same method trained without it."""
     label = "SAC" if policy.anchor else "SAC w/o anchor"
+    if trained_randomized(policy):
+        label += RANDOMIZED_SUFFIX
     return label + SAMPLED_SUFFIX if isinstance(policy, SampledActions) else label
