@@ -194,17 +194,21 @@ def test_jammed_expert_fails_on_both_physics(expert_rollout):
 def test_engagement_and_penetration_match_classic(expert_rollout):
     """MJX's `engaged` and deepest penetration (from its contacts) against classic MuJoCo's.
 
-    Replayed actions, every step of the episode: the expert's insertions end engaged on both,
-    their deepest penetrations 5e-8 m apart (measured 2026-12-22 on the open-end wrench);
-    the jammed episodes agree until the tooltips split past CONTACT_TOL (at the split, the
-    deepest penetrations were at most 5e-6 m apart), then the bifurcation decides.
+    Replayed actions, every step up to the episode's end (its first success, where the
+    episode terminates, as `replay_in_classic` replays): the expert's insertions end engaged
+    on both, their deepest penetrations 5e-8 m apart (measured 2026-12-22 on the open-end
+    wrench); the jammed episodes agree until the tooltips split past CONTACT_TOL (at the
+    split, the deepest penetrations were at most 5e-6 m apart), then the bifurcation decides.
     """
     tool, env, rollout = expert_rollout
     classic = mjx_toolgym.make_classic_env(tool)
+    ends = {}
     for i in [*EXPERT[:REPLAYED], *JAMMED]:
         episode = {k: np.asarray(v[i], np.float64) for k, v in rollout.episodes.items()}
         classic.reset(options={"episode": episode})
-        for t in range(env.config.episode_length):
+        succeeded = rollout.success[:, i] > 0
+        ends[i] = int(np.argmax(succeeded)) if succeeded.any() else len(succeeded) - 1
+        for t in range(ends[i] + 1):
             _, _, _, _, info = classic.step(np.asarray(rollout.actions[t, i], np.float64))
             c_tip, _ = obs_lib.tooltip_pose(np, classic.data.qpos, classic.tooltip_offset)
             m_tip, _ = obs_lib.tooltip_pose(
@@ -218,4 +222,4 @@ def test_engagement_and_penetration_match_classic(expert_rollout):
                 float(rollout.deepest[t, i]), abs=PENETRATION_TOL
             ), (tool, i, t)
         assert i in JAMMED or not split, (tool, i, t)
-    assert rollout.engaged[-1, EXPERT[:REPLAYED]].all()
+    assert all(rollout.engaged[ends[i], i] for i in EXPERT[:REPLAYED])

@@ -1,13 +1,11 @@
 """The trainer and the `python -m mjx_toolgym.train` CLI: compile once, pure train(), errors,
 kill and resume."""
 
-import collections
 import dataclasses
 import importlib.util
 import json
 import subprocess
 import types
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -338,29 +336,28 @@ def test_the_summary_says_why_the_run_stopped_and_when_it_reached_its_threshold(
     assert stop_record(run_config.make_train_config(), never) == {"stopped": "time"}
 
 
-@pytest.mark.slow  # about 40 s of CPU: tracing the three programs again, XLA's work cached
-def test_precompile_compiles_the_runs_programs_into_the_cache_and_writes_no_run(
-    tiny_train, tmp_path, capsys
-):
-    """`--precompile` compiles the programs a run of the same settings compiles: the
-    fixture's init and epoch (the CLI's own, `training.jit_train_fns`) are in the
-    persistent cache, and the precompile finds them there (so a run finds the precompile's)."""
-    events = collections.Counter()
+@pytest.mark.slow  # two CLI processes, each tracing the three programs
+def test_precompile_compiles_the_runs_programs_into_the_cache_and_writes_no_run(tmp_path):
+    """`--precompile` puts the run's programs in the persistent cache: the same command in a
+    new process (as a run of the same settings) finds all three there; neither writes a run.
 
-    def count(name, **kwargs):
-        events[name] += 1
-
-    jax.monitoring.register_event_listener(count)
-    try:
-        assert main(["--precompile", *TINY_FLAGS, "--run-dir", str(tmp_path / "run")]) == 0
-    finally:
-        jax.monitoring.unregister_event_listener(count)
-    out = capsys.readouterr().out
-    assert "compiled in" in out and "side by side" in out, out
-    assert all(f"{name} " in out for name in ("init", "epoch", "evaluate")), out
-    assert events["/jax/compilation_cache/cache_hits"] >= 2, events
-    assert any(Path(jax.config.jax_compilation_cache_dir).iterdir())
-    assert not (tmp_path / "run").exists() and not any(tmp_path.iterdir())
+    Separate processes, as users run them: within one process a second build of the same
+    programs may lower to a differently numbered module, which the cache keys apart.
+    """
+    cache = tmp_path / "cache"
+    command = train_cmd(tmp_path / "run", "--precompile")
+    env = {**subprocess_env(), "JAX_COMPILATION_CACHE_DIR": str(cache)}
+    first = subprocess.run(command, env=env, capture_output=True, text=True, timeout=900)
+    assert first.returncode == 0, first.stdout + first.stderr
+    assert "compiled in" in first.stdout and "side by side" in first.stdout, first.stdout
+    assert all(f"{name} " in first.stdout for name in ("init", "epoch", "evaluate"))
+    assert any(cache.iterdir())
+    logged = {**env, "JAX_DEBUG_LOG_MODULES": "jax._src.compilation_cache,jax._src.compiler"}
+    again = subprocess.run(command, env=logged, capture_output=True, text=True, timeout=900)
+    assert again.returncode == 0, again.stdout + again.stderr
+    hits = again.stderr.lower().count("persistent compilation cache hit")
+    assert hits >= 3, again.stderr[-3000:]
+    assert not (tmp_path / "run").exists()
 
 
 def test_a_run_that_will_not_learn_is_warned_about():
