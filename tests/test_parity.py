@@ -42,6 +42,12 @@ from mjx_toolgym.expert import make_expert
 FREE_TOL = 1e-5
 CONTACT_TOL = 1e-5
 PENETRATION_TOL = 2e-5  # m; measured up to 5e-6 m before a jammed episode's split
+JAMMED_PENETRATION_TOL = {"screwdriver": 2e-4}
+"""m, where a tool's jammed episodes need more: the screwdriver's blade, 15 degrees off, rests
+on the slot's rim, where MJX's convex clipping and C MuJoCo's CCD put the deepest point
+differently. Measured 2026-12-22 (seed 11's jammed episodes): MJX 0.22-0.25 mm against C
+MuJoCo's 0.09 mm on four of six, gaps up to 1.64e-4 m, the tooltips within 1e-5 m; both far
+under the 1 mm bound."""
 ENGAGE = 100  # the expert's engagement is judged on 100 episodes, as the paper's protocol
 REPLAYED = 6
 # One batch per tool holds every case, so each tool's reset and step compile once:
@@ -198,7 +204,8 @@ def test_engagement_and_penetration_match_classic(expert_rollout):
     episode terminates, as `replay_in_classic` replays): the expert's insertions end engaged
     on both, their deepest penetrations 5e-8 m apart (measured 2026-12-22 on the open-end
     wrench); the jammed episodes agree until the tooltips split past CONTACT_TOL (at the
-    split, the deepest penetrations were at most 5e-6 m apart), then the bifurcation decides.
+    split, the deepest penetrations were at most 5e-6 m apart, the screwdriver's
+    JAMMED_PENETRATION_TOL aside), then the bifurcation decides.
     """
     tool, env, rollout = expert_rollout
     classic = mjx_toolgym.make_classic_env(tool)
@@ -218,8 +225,11 @@ def test_engagement_and_penetration_match_classic(expert_rollout):
             if split:
                 break
             assert info["engaged"] == bool(rollout.engaged[t, i]), (tool, i, t)
+            tolerance = PENETRATION_TOL
+            if i in JAMMED:
+                tolerance = JAMMED_PENETRATION_TOL.get(tool, PENETRATION_TOL)
             assert info["deepest_penetration"] == pytest.approx(
-                float(rollout.deepest[t, i]), abs=PENETRATION_TOL
+                float(rollout.deepest[t, i]), abs=tolerance
             ), (tool, i, t)
         assert i in JAMMED or not split, (tool, i, t)
     assert all(rollout.engaged[ends[i], i] for i in EXPERT[:REPLAYED])
