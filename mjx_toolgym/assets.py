@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mjx_toolgym.feedback import WRIST_SITE, add_wrist_sensor
 from mjx_toolgym.tasks import CONTACT_SOLIMP, TaskConfig, tool_spec
 
 _PACKAGE_DIR = Path(__file__).resolve().parent
@@ -38,11 +39,19 @@ def model_path(tool: str) -> Path:
 
 
 @functools.cache
-def _load_xml(path: str):
+def _load_xml(path: str, wrist_ft: bool = False):
     import mujoco
 
     try:
-        return mujoco.MjModel.from_xml_path(path)
+        if not wrist_ft:
+            return mujoco.MjModel.from_xml_path(path)
+        spec = mujoco.MjSpec.from_file(path)
+        add_wrist_sensor(spec)
+        model = spec.compile()
+        # The moving grasp turns the site against its body: MuJoCo's shortcut for a site
+        # compiled unturned (its body's frame) would ignore that.
+        model.site_sameframe[model.site(WRIST_SITE).id] = mujoco.mjtSameFrame.mjSAMEFRAME_NONE
+        return model
     except Exception as err:  # mujoco raises ValueError with the parser's message
         raise ValueError(
             f"model file {path} failed to load: {err}; restore it from the package "
@@ -56,14 +65,16 @@ def load_model(tool: str, config: TaskConfig | None = None, path: str | Path | N
     Args:
       tool: one of `TOOLS`.
       config: its `contact` sets every geom's solimp dmin/dmax (`CONTACT_SOLIMP`), its
-        iterations / ls_iterations the solver's; None keeps the MJCF's (stiff) contact and
-        options.
+        iterations / ls_iterations the solver's, its `wrist_ft` adds the wrist's force and
+        torque sensors (`feedback.add_wrist_sensor`); None keeps the MJCF's (stiff) contact
+        and options.
       path: another MJCF file to load instead of the packaged one.
 
     Returns:
       A fresh `mujoco.MjModel` (the caller may modify it).
     """
-    source = _load_xml(str(Path(path) if path is not None else model_path(tool)))
+    wrist_ft = config is not None and config.wrist_ft
+    source = _load_xml(str(Path(path) if path is not None else model_path(tool)), wrist_ft)
     model = copy.deepcopy(source)
     if config is not None:
         model.geom_solimp[:, 0:2] = CONTACT_SOLIMP[config.contact]

@@ -20,8 +20,8 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
+from mjx_toolgym import feedback, randomize
 from mjx_toolgym import obs as obs_lib
-from mjx_toolgym import randomize
 from mjx_toolgym.assets import load_model, tooltip_offset
 from mjx_toolgym.assets import model_path as packaged_model
 from mjx_toolgym.engagement import engagement, engagement_geometry
@@ -144,14 +144,18 @@ class ClassicToolEnv(gym.Env):
         check_reach(config, self.tooltip_offset)
         self._tool_body = self.model.body("tool").id
         self._nominal_tool_pos = self.model.body_pos[self._tool_body].copy()
-        self.obs_layout = dict(obs_lib.OBS_LAYOUT)
+        self.obs_layout = feedback.observation_layout(config)
+        self._wrench = feedback.wrench_slice(self.model) if config.wrist_ft else None
+        self._wrist_site = self.model.site(feedback.WRIST_SITE).id if config.wrist_ft else None
+        self._feedback: dict[str, np.ndarray] = {}
+        self._observed_noise = None
         self.engagement = engagement_geometry(self.model, self.tool_spec)
         self.render_mode = render_mode
         self._renderer = None
         self._viewer = None
         self._last_frame = 0.0
         self.observation_space = gym.spaces.Box(
-            -np.inf, np.inf, (obs_lib.OBSERVATION_SIZE,), np.float64
+            -np.inf, np.inf, (feedback.observation_size(config),), np.float64
         )
         self.action_space = gym.spaces.Box(-1.0, 1.0, (obs_lib.ACTION_SIZE,), np.float32)
         self._episode: dict[str, np.ndarray] | None = None
@@ -186,8 +190,15 @@ class ClassicToolEnv(gym.Env):
         return randomize.pose_noise(np, self.np_random.random(randomize.NUM_NOISE_UNIFORMS), ranges)
 
     def _observe(self) -> tuple[np.ndarray, float, dict[str, Any]]:
+        """Draws this observation's pose noise and measures the state."""
+        # Kept: the pose history records the pose as this observation shows it.
+        self._observed_noise = self._pose_noise()
+        return self._measure()
+
+    def _measure(self) -> tuple[np.ndarray, float, dict[str, Any]]:
         ep = self._episode
         qpos = self.data.qpos.copy()
+        wrench = None if self._wrench is None else self.data.sensordata[self._wrench]
         observation = obs_lib.build_observation(
             np,
             qpos,
@@ -197,7 +208,8 @@ class ClassicToolEnv(gym.Env):
             ep["screw_yaw"],
             self.config.anchor,
             ep["grasp"],
-            self._pose_noise(),
+            self._observed_noise,
+            feedback.observation(np, self.config, self._feedback, wrench),
         )
         pos_err, yaw_err = obs_lib.task_errors(
             np,
@@ -259,13 +271,22 @@ class ClassicToolEnv(gym.Env):
         pos, quat = obs_lib.grasped_tool_pose(np, self._nominal_tool_pos, episode["grasp"])
         self.model.body_pos[self._tool_body] = pos
         self.model.body_quat[self._tool_body] = quat
+        if self._wrist_site is not None:
+            pos, quat = feedback.wrist_site_pose(np, self._nominal_tool_pos, episode["grasp"])
+            self.model.site_pos[self._wrist_site] = pos
+            self.model.site_quat[self._wrist_site] = quat
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[:] = episode["qpos"]
         self.data.ctrl[:] = episode["qpos"]
         self.data.mocap_pos[0] = episode["screw_pos"]
         self.data.mocap_quat[0] = obs_lib.screw_quat(np, episode["screw_yaw"])
         mujoco.mj_forward(self.model, self.data)
-        observation, _, info = self._observe()
+        self._observed_noise = self._pose_noise()
+        self._feedback = {}
+        if feedback.has_state(self.config):
+            pose = feedback.observed_ee_pose(np, self.data.qpos.copy(), self._observed_noise)
+            self._feedback = feedback.init_state(np, self.config, pose)
+        observation, _, info = self._measure()
         if self.render_mode == "human":
             self.render()
         return observation, info
@@ -286,6 +307,9 @@ class ClassicToolEnv(gym.Env):
         ctrl_before = self.data.ctrl.copy()
         time_before = self.data.time
         action = np.asarray(action, np.float64)
+        if self._feedback:
+            pose = feedback.observed_ee_pose(np, qpos_before, self._observed_noise)
+            self._feedback = feedback.advance(np, self._feedback, self.config, action, pose)
         if self.config.randomize.applies("action_delay"):
             delay = self._episode["action_delay"]
             action, self._actions = randomize.delayed_action(np, action, self._actions, delay)

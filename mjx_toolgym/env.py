@@ -21,8 +21,8 @@ import jax.numpy as jnp
 from brax.envs.base import Env, State, Wrapper
 from mujoco import mjx
 
+from mjx_toolgym import feedback, randomize
 from mjx_toolgym import obs as obs_lib
-from mjx_toolgym import randomize
 from mjx_toolgym._compat import MJX_IMPLS, check_warp_importable
 from mjx_toolgym.assets import load_model, tooltip_offset
 from mjx_toolgym.engagement import engagement, engagement_geometry
@@ -50,7 +50,8 @@ class ToolEnv(Env):
       mjx_model: the same model on the device, built for `impl`.
       impl: the MJX implementation, "jax" (default) or "warp" (MuJoCo Warp's GPU kernels).
       warp_num_envs: with impl "warp", how many envs one vmapped call steps (None for "jax").
-      obs_layout: slice of the observation for `ee_pose`, `tooltip_pose`, `screw_pose`.
+      obs_layout: slice of the observation for `ee_pose`, `tooltip_pose`, `screw_pose`
+        and the contact feedback's parts (`feedback.observation_layout`).
       engagement: the tool's `engagement.EngagementGeometry`, read from `mj_model`.
     """
 
@@ -87,7 +88,9 @@ class ToolEnv(Env):
             }
         self.tooltip_offset = tooltip_offset(self.mj_model)
         check_reach(config, self.tooltip_offset)
-        self.obs_layout = dict(obs_lib.OBS_LAYOUT)
+        self.obs_layout = feedback.observation_layout(config)
+        self._wrench = feedback.wrench_slice(self.mj_model) if config.wrist_ft else None
+        self._wrist_site = self.mj_model.site(feedback.WRIST_SITE).id if config.wrist_ft else None
         self._tool_body = self.mj_model.body("tool").id
         self._moving_grasp = moving_grasp(config)
         self._randomize = config.randomize if config.randomize.enabled else None
@@ -96,7 +99,7 @@ class ToolEnv(Env):
 
     @property
     def observation_size(self) -> int:
-        return obs_lib.OBSERVATION_SIZE
+        return feedback.observation_size(self.config)
 
     @property
     def action_size(self) -> int:
@@ -178,6 +181,10 @@ class ToolEnv(Env):
         }
         if rand is not None:
             info["randomize"] = rand
+        if feedback.has_state(self.config):
+            noise = None if rand is None else rand.get("pose_noise")
+            pose = feedback.observed_ee_pose(jnp, qpos, noise)
+            info["feedback"] = feedback.init_state(jnp, self.config, pose)
         observation, reward, metrics = self._measure(data, info)
         return State(data, observation, reward, jnp.zeros(()), metrics, info)
 
@@ -193,6 +200,7 @@ class ToolEnv(Env):
             self.config.anchor,
             self._grasp(info),
             info.get("randomize", {}).get("pose_noise"),
+            self._feedback_observation(data, info),
         )
         pos_err, yaw_err = obs_lib.task_errors(
             jnp,
@@ -226,6 +234,10 @@ class ToolEnv(Env):
         }
         return observation, obs_lib.reward(jnp, pos_err, yaw_err), metrics
 
+    def _feedback_observation(self, data: mjx.Data, info: dict[str, Any]) -> jax.Array | None:
+        wrench = None if self._wrench is None else data.sensordata[self._wrench]
+        return feedback.observation(jnp, self.config, info.get("feedback", {}), wrench)
+
     def _contact_dist(self, data: mjx.Data) -> jax.Array | None:
         """The distances of the contacts of the step's last physics step; None under Warp.
 
@@ -250,10 +262,15 @@ class ToolEnv(Env):
             return model
         nominal = model.body_pos[self._tool_body]
         pos, quat = obs_lib.grasped_tool_pose(jnp, nominal, grasp)
-        return model.replace(
-            body_pos=model.body_pos.at[self._tool_body].set(pos),
-            body_quat=model.body_quat.at[self._tool_body].set(quat),
-        )
+        fields = {
+            "body_pos": model.body_pos.at[self._tool_body].set(pos),
+            "body_quat": model.body_quat.at[self._tool_body].set(quat),
+        }
+        if self._wrist_site is not None:
+            site_pos, site_quat = feedback.wrist_site_pose(jnp, nominal, grasp)
+            fields["site_pos"] = model.site_pos.at[self._wrist_site].set(site_pos)
+            fields["site_quat"] = model.site_quat.at[self._wrist_site].set(site_quat)
+        return model.replace(**fields)
 
     def _physics(
         self, data: mjx.Data, ctrl: jax.Array, grasp: jax.Array, rand: dict | None = None
@@ -266,6 +283,11 @@ class ToolEnv(Env):
         """Advances one control step (`config.substeps` physics steps)."""
         before = state.pipeline_state
         info = state.info
+        if "feedback" in info:
+            noise = info.get("randomize", {}).get("pose_noise")
+            pose = feedback.observed_ee_pose(jnp, before.qpos, noise)
+            advanced = feedback.advance(jnp, info["feedback"], self.config, action, pose)
+            info = {**info, "feedback": advanced}
         if self._randomize is not None:
             action, rand = randomize.mjx_advance(info["randomize"], action, self._randomize)
             info = {**info, "randomize": rand}
@@ -343,10 +365,9 @@ class AutoResetEnv(Wrapper):
             "episode_step": pick(fresh.info["episode_step"], stepped.info["episode_step"]),
             "final_obs": stepped.obs,
         }
-        if "randomize" in info:
-            info["randomize"] = jax.tree_util.tree_map(
-                pick, fresh.info["randomize"], stepped.info["randomize"]
-            )
+        for name in ("randomize", "feedback"):
+            if name in info:
+                info[name] = jax.tree_util.tree_map(pick, fresh.info[name], stepped.info[name])
         data = stepped.pipeline_state.where(done, fresh.pipeline_state)
         return stepped.replace(pipeline_state=data, obs=pick(fresh.obs, stepped.obs), info=info)
 

@@ -61,13 +61,14 @@ def relative_pose(xp: Any, frame: Any, pose: Any) -> Any:
 
 
 def network_inputs(xp: Any, obs: Any, features: str) -> Any:
-    """What the networks see of the observations `obs` (..., 15) under encoding `features`.
+    """What the networks see of the observations `obs` (..., n) under encoding `features`.
 
     "raw" is the observation itself (the same array). "relative" appends to it the screw's
     pose relative to the observed end-effector pose, in that pose's frame, and the screw's
-    pose relative to the observed (noisy) tooltip, in its frame (`relative_pose`): 25
-    inputs. Without the anchor the observed end-effector pose is zeros, and so are the
-    first block's entries that depend on its yaw.
+    pose relative to the observed (noisy) tooltip, in its frame (`relative_pose`): 10 more
+    inputs, after the contact feedback where the observation has it (25 without).
+    Without the anchor the observed end-effector pose is zeros, and so are the first
+    block's entries that depend on its yaw.
 
     Raises:
       ValueError: `features` is not one of `FEATURES`.
@@ -128,6 +129,7 @@ def build_observation(
     anchor: bool,
     grasp: Any = None,
     pose_noise: Any = None,
+    feedback: Any = None,
 ) -> Any:
     """The policy's observation: [ee pose (anchor), noisy tooltip pose, screw pose].
 
@@ -135,7 +137,8 @@ def build_observation(
     carries the grasp's offset while the anchor does not. `pose_noise` (..., 8), the
     randomisation's per-observation noise (`randomize.pose_noise`), is added to the
     observed end-effector's (x, y, z, yaw) and then the screw's; the tooltip is observed
-    from the true pose, with its own noise only.
+    from the true pose, with its own noise only. `feedback` (..., k), the contact
+    feedback's part (`feedback.observation`), follows them.
     """
     ee_pos, ee_yaw = qpos[..., 0:3], qpos[..., 3]
     if pose_noise is not None:
@@ -147,10 +150,10 @@ def build_observation(
         ee_pose = xp.zeros_like(ee_pose)
     tip_pos, tip_yaw = tooltip_pose(xp, qpos, tooltip_offset, grasp)
     obs_pos, obs_yaw = noisy_tooltip(xp, tip_pos, tip_yaw, noise)
-    return xp.concatenate(
-        [ee_pose, pose_vector(xp, obs_pos, obs_yaw), pose_vector(xp, screw_pos, screw_yaw)],
-        axis=-1,
-    )
+    parts = [ee_pose, pose_vector(xp, obs_pos, obs_yaw), pose_vector(xp, screw_pos, screw_yaw)]
+    if feedback is not None:
+        parts.append(feedback)
+    return xp.concatenate(parts, axis=-1)
 
 
 def task_errors(

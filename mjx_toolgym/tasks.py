@@ -144,6 +144,11 @@ class TaskConfig:
       randomize: the physics randomisation (past the paper; `randomize.Randomization`):
         `make_task_config` takes a preset name ("none", the default, or "default", the set
         docs/TASKS.md documents), a mapping of ranges or an instance.
+      wrist_ft: append the wrist force/torque reading to the observation (`feedback`:
+        MuJoCo's force and torque sensors at the tool mount, scaled to O(1)).
+      prev_action: append the previous action to the observation (zeros after a reset).
+      pose_history: append the end-effector's (x, y, z, yaw) at the last this many
+        observations, newest first (the reset pose at a reset); 0 appends none.
     """
 
     anchor: bool = True
@@ -165,6 +170,9 @@ class TaskConfig:
     iterations: int | None = None
     ls_iterations: int | None = None
     randomize: Randomization = Randomization()
+    wrist_ft: bool = False
+    prev_action: bool = False
+    pose_history: int = 0
 
 
 # Bounds on the end-effector's commanded pose (x, y, z, yaw): keep the tool near the workspace.
@@ -181,6 +189,12 @@ so MJX and classic MuJoCo resolve the same contacts (docs/diagnostics/contact_so
 
 CONTACT_BEFORE_OPTION = "stiff"
 """The contact of a policy file that records none: it was trained before the option existed."""
+
+
+FEEDBACK_OPTIONS = ("wrist_ft", "prev_action", "pose_history")
+"""The task options of the contact feedback (`mjx_toolgym.feedback`), `TrainConfig` fields too."""
+MAX_POSE_HISTORY = 16
+"""The most past poses `pose_history` may observe (64 numbers beside the 15)."""
 
 
 MOVING_GRASP = {"grasp_pos_range": 0.003, "grasp_yaw_range": math.radians(3.0)}
@@ -207,6 +221,11 @@ def task_overrides(train_config: Any) -> dict[str, Any]:
         overrides.update(MOVING_GRASP)
     if getattr(train_config, "randomize", False):
         overrides["randomize"] = "default"
+    # Only where on: a run with them off records (and builds) the task it names without them.
+    for name in FEEDBACK_OPTIONS:
+        value = getattr(train_config, name, False)
+        if value:
+            overrides[name] = value
     return overrides
 
 
@@ -324,4 +343,26 @@ def make_task_config(**overrides: Any) -> TaskConfig:
         value = getattr(config, name)
         if value is not None:
             _check_range(name, value, 0)
+    _check_feedback(config)
     return config
+
+
+def _check_feedback(config: TaskConfig) -> None:
+    """The contact feedback's options: two switches and a count of past poses."""
+    for name in ("wrist_ft", "prev_action"):
+        value = getattr(config, name)
+        if not isinstance(value, bool):
+            raise ValueError(
+                f"{name}={value!r} must be True or False; pass {name}=True to turn it on"
+            )
+    history = config.pose_history
+    if not isinstance(history, int) or isinstance(history, bool):
+        raise ValueError(
+            f"pose_history={history!r} must be an integer: the number of past end-effector "
+            f"poses observed, 0 to {MAX_POSE_HISTORY} (0: none)"
+        )
+    if not 0 <= history <= MAX_POSE_HISTORY:
+        raise ValueError(
+            f"pose_history={history!r} is out of range: it must be in [0, {MAX_POSE_HISTORY}] "
+            "(the number of past end-effector poses observed; 0: none)"
+        )
