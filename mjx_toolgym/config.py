@@ -104,6 +104,13 @@ class TrainConfig:
       randomize: train on the physics randomisation's default set (`randomize.PRESETS`,
         docs/TASKS.md: friction, head size, servo gains and force limits, tool mass, an
         action delay of 0-2 steps, pose noise), drawn per env at every reset.
+      wrist_ft: observe the wrist force/torque reading (`feedback`, docs/TASKS.md).
+      prev_action: observe the previous action.
+      pose_history: observe the end-effector's pose at the last this many observations
+        (0: none; at most `tasks.MAX_POSE_HISTORY`).
+      asymmetric_critic: the critics (not the actor, nor the exported policy) also see the
+        moving grasp's true offset (`info["grasp"]`, scaled by its ranges), kept in the
+        replay beside each transition; needs moving_grasp.
       time_limit_s: stop after the epoch that passes this wall time (0: no limit), then
         evaluate, checkpoint and export as at a normal end (CLI only).
       stop_at_success: stop after the first held-out evaluation whose success rate is at
@@ -165,6 +172,10 @@ class TrainConfig:
     moving_grasp: bool = False
     contact: str = "soft"
     randomize: bool = False
+    wrist_ft: bool = False
+    prev_action: bool = False
+    pose_history: int = 0
+    asymmetric_critic: bool = False
     time_limit_s: float = 0.0
     stop_at_success: float = 0.0
     devices: int = 0
@@ -387,6 +398,13 @@ def _check_choices(config: TrainConfig) -> None:
         _fail("cuda_graphs", config.cuda_graphs, f"choose one of {', '.join(CUDA_GRAPHS)}")
     if config.impl not in _compat.MJX_IMPLS:
         _fail("impl", config.impl, f"choose one of {', '.join(_compat.MJX_IMPLS)}")
+    if config.asymmetric_critic and not config.moving_grasp:
+        _fail(
+            "asymmetric_critic",
+            config.asymmetric_critic,
+            "the critics' extra input is the moving grasp's offset, and moving_grasp is off; "
+            "set moving_grasp=True (--moving-grasp) or drop asymmetric_critic",
+        )
     if config.impl == "warp":
         if config.devices > 1:
             _fail("devices", config.devices, "impl 'warp' trains on one device; set devices=1")

@@ -220,11 +220,17 @@ def check_memory(
       UsageError: together they exceed the device's free memory; the message gives both
         numbers and what to lower.
     """
+    from mjx_toolgym import training
     from mjx_toolgym.sac import replay
 
     obs_size, action_size = fns.env.observation_size, fns.env.action_size
+    extra_size = training.GRASP_SIZE if config.asymmetric_critic else 0
     buffer_bytes = replay.buffer_nbytes(
-        config.buffer_capacity, obs_size, action_size, discounted=config.n_step > 1
+        config.buffer_capacity,
+        obs_size,
+        action_size,
+        discounted=config.n_step > 1,
+        extra_size=extra_size,
     )
     env_bytes = env_batch_nbytes(env_state_shape)
     print(

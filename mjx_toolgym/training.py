@@ -21,7 +21,10 @@ from mjx_toolgym import obs
 from mjx_toolgym.config import TrainConfig
 from mjx_toolgym.env import make_env
 from mjx_toolgym.sac import parallel, trainer
-from mjx_toolgym.tasks import task_overrides
+from mjx_toolgym.tasks import make_task_config, task_overrides
+
+GRASP_SIZE = 3
+"""The moving grasp's (dx, dy, dyaw): what an asymmetric critic sees beside the inputs."""
 
 
 def make_envs(config: TrainConfig) -> tuple[Any, Any]:
@@ -51,10 +54,31 @@ def make_input_fn(config: TrainConfig) -> Callable:
     return functools.partial(obs.network_inputs, jnp, features=config.features)
 
 
+def make_critic_extra(config: TrainConfig) -> trainer.CriticExtra | None:
+    """The asymmetric critic's extra inputs (`asymmetric_critic`), None without one.
+
+    The true grasp offset (`info["grasp"]`, fixed for an episode), divided by the moving
+    grasp's ranges so that each lies in [-1, 1] as the normalised inputs do.
+    """
+    if not config.asymmetric_critic:
+        return None
+    task = make_task_config(**task_overrides(config))
+    pos, yaw = task.grasp_pos_range, task.grasp_yaw_range
+    scale = jnp.asarray([pos, pos, yaw], jnp.float32)
+    return trainer.CriticExtra(fn=lambda state: state.info["grasp"] / scale, size=GRASP_SIZE)
+
+
 def make_train_fns(config: TrainConfig, mesh: Any = None) -> trainer.TrainFns:
     """`sac.trainer.make_train_fns` on the envs of `config` (`make_envs`) and its encoding."""
     env, eval_env = make_envs(config)
-    return trainer.make_train_fns(config, env, eval_env, mesh, input_fn=make_input_fn(config))
+    return trainer.make_train_fns(
+        config,
+        env,
+        eval_env,
+        mesh,
+        input_fn=make_input_fn(config),
+        critic_extra=make_critic_extra(config),
+    )
 
 
 class JittedTrainFns(NamedTuple):
@@ -174,4 +198,11 @@ def compiled_programs(futures: dict[str, concurrent.futures.Future]) -> tuple[di
 def train(key: jax.Array, config: TrainConfig) -> tuple[trainer.TrainState, dict[str, Any]]:
     """`sac.trainer.train` on the envs of `config`: pure, jittable, vmappable over keys."""
     env, eval_env = make_envs(config)
-    return trainer.train(key, config, env, eval_env, input_fn=make_input_fn(config))
+    return trainer.train(
+        key,
+        config,
+        env,
+        eval_env,
+        input_fn=make_input_fn(config),
+        critic_extra=make_critic_extra(config),
+    )

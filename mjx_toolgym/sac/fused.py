@@ -160,6 +160,19 @@ def _critic_loss(q: jax.Array, target: jax.Array) -> jax.Array:
     return jnp.mean(jnp.sum(jnp.square(q - target[:, None]), axis=-1))
 
 
+def _critic_views(batch: Transition, both_obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """What the critics see at the batch's observations and at both stacked (`both_obs`):
+    the same inputs, with an asymmetric critic's extra ones after them (`losses.critic_view`).
+
+    Without one these are the very arrays given, so the default step's program is unchanged.
+    """
+    if batch.critic_extra is None:
+        return batch.obs, both_obs
+    critic_obs = losses.critic_view(batch.obs, batch.critic_extra)
+    next_critic_obs = losses.critic_view(batch.next_obs, batch.critic_extra)
+    return critic_obs, jnp.stack([critic_obs, next_critic_obs])
+
+
 def gradient_step(
     config: TrainConfig,
     nets: networks.SACNetworks,
@@ -189,6 +202,7 @@ def gradient_step(
     shape = batch.action.shape
     noise = jnp.stack([jax.random.normal(actor_key, shape), jax.random.normal(critic_key, shape)])
     both_obs = jnp.stack([batch.obs, batch.next_obs])
+    critic_obs, both_critic_obs = _critic_views(batch, both_obs)
 
     def act(actor_flat):
         mean, log_std = nets.actor.apply(unravel.actor(actor_flat), both_obs)
@@ -205,11 +219,11 @@ def gradient_step(
 
     def objective(critics, action, log_prob):
         """The critics' loss, plus (simultaneous) the actor's on the third slot."""
-        slots, obs, taken = critics, both_obs, jnp.stack([batch.action, next_action])
+        slots, obs, taken = critics, both_critic_obs, jnp.stack([batch.action, next_action])
         if simultaneous:
             # The actor's critic is the starting online one, and its loss trains no critic.
             slots = jnp.concatenate([critics, jax.lax.stop_gradient(critics[:1])])
-            obs = jnp.concatenate([both_obs, batch.obs[None]])
+            obs = jnp.concatenate([both_critic_obs, critic_obs[None]])
             taken = jnp.concatenate([taken, action[None]])
         q = _q_values(nets, unravel, slots, obs, taken)
         soft_value = _twin_min(q[1]) - alpha * next_log_prob
@@ -230,7 +244,7 @@ def gradient_step(
     if not simultaneous:
 
         def actor_objective(action, log_prob):
-            q = _q_values(nets, unravel, online[None], batch.obs[None], action[None])[0]
+            q = _q_values(nets, unravel, online[None], critic_obs[None], action[None])[0]
             return _actor_loss(q, log_prob, alpha)
 
         actor_loss, (d_action, d_log_prob) = jax.value_and_grad(actor_objective, argnums=(0, 1))(

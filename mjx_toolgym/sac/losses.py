@@ -15,6 +15,12 @@ from mjx_toolgym.sac.networks import Params, SACNetworks, sample_action
 from mjx_toolgym.sac.replay import Transition
 
 
+def critic_view(obs: jax.Array, extra: jax.Array | None) -> jax.Array:
+    """What the critics see at observations `obs` (the networks' inputs): `obs`, followed by
+    `extra` (an asymmetric critic's `Transition.critic_extra`) where given."""
+    return obs if extra is None else jnp.concatenate([obs, extra.astype(obs.dtype)], axis=-1)
+
+
 def bootstrap_mask(terminated: jax.Array) -> jax.Array:
     """1 where the value of the next state counts, 0 at terminal states.
 
@@ -52,7 +58,8 @@ def critic_target(
       The target, `(B,)`, without gradient.
     """
     next_action, next_log_prob = sample_action(actor_params, networks.actor, batch.next_obs, key)
-    next_q = jnp.min(networks.critic.apply(target_critic_params, batch.next_obs, next_action), -1)
+    next_view = critic_view(batch.next_obs, batch.critic_extra)
+    next_q = jnp.min(networks.critic.apply(target_critic_params, next_view, next_action), -1)
     soft_value = next_q - jnp.exp(log_alpha) * next_log_prob
     target = batch.reward + discount * bootstrap_mask(batch.terminated) * soft_value
     return jax.lax.stop_gradient(target)
@@ -86,7 +93,8 @@ def critic_loss(
     target = critic_target(
         target_critic_params, actor_params, log_alpha, batch, key, networks, discount
     )
-    q = networks.critic.apply(critic_params, batch.obs, batch.action)
+    view = critic_view(batch.obs, batch.critic_extra)
+    q = networks.critic.apply(critic_params, view, batch.action)
     loss = jnp.mean(jnp.sum(jnp.square(q - target[:, None]), axis=-1))
     return loss, {"q": jnp.mean(q), "target": jnp.mean(target)}
 
@@ -98,6 +106,7 @@ def actor_loss(
     batch_obs: jax.Array,
     key: jax.Array,
     networks: SACNetworks,
+    critic_extra: jax.Array | None = None,
 ) -> tuple[jax.Array, dict[str, Any]]:
     """`mean(alpha * log pi(a|s) - min_i Q_i(s, a))` with `a ~ pi(s)` reparameterised.
 
@@ -108,13 +117,15 @@ def actor_loss(
       batch_obs: observations, `(B, obs_size)`.
       key: PRNG key for the actions.
       networks: the modules.
+      critic_extra: what the critics see beside `batch_obs` (`critic_view`); None: nothing.
 
     Returns:
       `(loss, aux)` with `aux["entropy"]` the estimate `-mean(log_prob)` and
       `aux["log_prob"]` the `(B,)` log-probabilities, for `alpha_loss`.
     """
     action, log_prob = sample_action(actor_params, networks.actor, batch_obs, key)
-    q = jnp.min(networks.critic.apply(critic_params, batch_obs, action), axis=-1)
+    view = critic_view(batch_obs, critic_extra)
+    q = jnp.min(networks.critic.apply(critic_params, view, action), axis=-1)
     alpha = jax.lax.stop_gradient(jnp.exp(log_alpha))
     loss = jnp.mean(alpha * log_prob - q)
     log_prob = jax.lax.stop_gradient(log_prob)

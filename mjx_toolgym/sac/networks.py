@@ -194,7 +194,11 @@ def make_networks(
 
 
 def init_params(
-    networks: SACNetworks, key: jax.Array, obs_size: int, action_size: int
+    networks: SACNetworks,
+    key: jax.Array,
+    obs_size: int,
+    action_size: int,
+    critic_extra_size: int = 0,
 ) -> tuple[Params, Params]:
     """Initialises the actor's and the critic's parameters.
 
@@ -203,6 +207,8 @@ def init_params(
       key: PRNG key.
       obs_size: dimension of the observation.
       action_size: dimension of the action.
+      critic_extra_size: inputs the critics see beside the observation (an asymmetric
+        critic, `losses.critic_view`); the actor never sees them.
 
     Returns:
       `(actor_params, critic_params)`: the variable dicts (`{"params": ...}`) that the
@@ -211,8 +217,11 @@ def init_params(
     """
     actor_key, critic_key = jax.random.split(key)
     obs = jnp.zeros((1, obs_size), jnp.float32)
+    critic_obs = obs
+    if critic_extra_size:
+        critic_obs = jnp.zeros((1, obs_size + critic_extra_size), jnp.float32)
     action = jnp.zeros((1, action_size), jnp.float32)
-    return networks.actor.init(actor_key, obs), networks.critic.init(critic_key, obs, action)
+    return networks.actor.init(actor_key, obs), networks.critic.init(critic_key, critic_obs, action)
 
 
 def tanh_gaussian_log_prob(mean: jax.Array, log_std: jax.Array, u: jax.Array) -> jax.Array:

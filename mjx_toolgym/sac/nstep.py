@@ -39,8 +39,11 @@ class Window:
     kept: jax.Array
 
 
-def init_window(n_step: int, num_envs: int, obs_size: int, action_size: int) -> Window | None:
-    """An empty window of `num_envs` envs' last `n_step - 1` steps (None for one-step)."""
+def init_window(
+    n_step: int, num_envs: int, obs_size: int, action_size: int, extra_size: int = 0
+) -> Window | None:
+    """An empty window of `num_envs` envs' last `n_step - 1` steps (None for one-step);
+    `extra_size` is the length of their `critic_extra` (0: none)."""
     if n_step == 1:
         return None
     shape = (n_step - 1, num_envs)
@@ -52,6 +55,7 @@ def init_window(n_step: int, num_envs: int, obs_size: int, action_size: int) -> 
         next_obs=jnp.zeros((*shape, obs_size), jnp.float32),
         terminated=zeros,
         truncated=zeros,
+        critic_extra=jnp.zeros((*shape, extra_size), jnp.float32) if extra_size else None,
     )
     return Window(steps=steps, kept=jnp.zeros(shape, bool))
 
@@ -92,6 +96,7 @@ def n_step_transition(
         terminated=terminated,
         truncated=truncated,
         discount=scale,
+        critic_extra=first.critic_extra,
     )
     return transition, kept[0]
 

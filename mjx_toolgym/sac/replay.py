@@ -30,6 +30,9 @@ class Transition:
       discount: the factor of the bootstrapped value, `()`, for transitions that span
         several env steps (`sac.nstep`: `discount ** steps`); None: one env step, whose
         factor is the run's discount.
+      critic_extra: what the critics see beside the observations, `(extra_size,)`, at
+        `obs` and at `next_obs` alike (an asymmetric critic: `trainer.CriticExtra`); None
+        without one.
     """
 
     obs: jax.Array
@@ -39,6 +42,7 @@ class Transition:
     terminated: jax.Array
     truncated: jax.Array
     discount: jax.Array | None = None
+    critic_extra: jax.Array | None = None
 
 
 @struct.dataclass
@@ -53,12 +57,13 @@ class ReplayState:
     Attributes:
       rows: `(capacity, 2 * obs_size + action_size + 3)` float32; each row is
         `[obs, action, reward, next_obs, terminated, truncated]`, and `discount` after
-        them when `discounted`.
+        them when `discounted`, then `critic_extra` when `extra_size` is above 0.
       insert_pos: the row the next insert starts at (int32 scalar).
       size: how many rows hold data (int32 scalar, at most `capacity`).
       obs_size: dimension of the observation (static).
       action_size: dimension of the action (static).
       discounted: the rows carry `Transition.discount` (static; n-step transitions).
+      extra_size: the length of the rows' `Transition.critic_extra` (static; 0: none).
     """
 
     rows: jax.Array
@@ -67,21 +72,27 @@ class ReplayState:
     obs_size: int = struct.field(pytree_node=False)
     action_size: int = struct.field(pytree_node=False)
     discounted: bool = struct.field(pytree_node=False, default=False)
+    extra_size: int = struct.field(pytree_node=False, default=0)
 
     @property
     def data(self) -> Transition:
         """Every row as a `Transition` (leading axis `capacity`)."""
-        return unpack(self.rows, self.obs_size, self.action_size, self.discounted)
+        return unpack(self.rows, self.obs_size, self.action_size, self.discounted, self.extra_size)
 
 
-def row_width(obs_size: int, action_size: int, discounted: bool = False) -> int:
-    """Floats per packed row: two observations, an action, three scalars (and a discount)."""
-    return 2 * obs_size + action_size + 3 + int(discounted)
+def row_width(
+    obs_size: int, action_size: int, discounted: bool = False, extra_size: int = 0
+) -> int:
+    """Floats per packed row: two observations, an action, three scalars (and a discount,
+    and the critics' extra inputs)."""
+    return 2 * obs_size + action_size + 3 + int(discounted) + extra_size
 
 
-def buffer_nbytes(capacity: int, obs_size: int, action_size: int, discounted: bool = False) -> int:
+def buffer_nbytes(
+    capacity: int, obs_size: int, action_size: int, discounted: bool = False, extra_size: int = 0
+) -> int:
     """Bytes of the buffer's data array."""
-    return capacity * _FLOAT32_BYTES * row_width(obs_size, action_size, discounted)
+    return capacity * _FLOAT32_BYTES * row_width(obs_size, action_size, discounted, extra_size)
 
 
 def pack(batch: Transition) -> jax.Array:
@@ -96,15 +107,22 @@ def pack(batch: Transition) -> jax.Array:
     )
     if batch.discount is not None:
         columns += (batch.discount[:, None],)
+    if batch.critic_extra is not None:
+        columns += (batch.critic_extra,)
     return jnp.concatenate([c.astype(jnp.float32) for c in columns], axis=1)
 
 
 def unpack(
-    rows: jax.Array, obs_size: int, action_size: int, discounted: bool = False
+    rows: jax.Array,
+    obs_size: int,
+    action_size: int,
+    discounted: bool = False,
+    extra_size: int = 0,
 ) -> Transition:
     """The inverse of `pack`: `(n, row_width)` rows as a `Transition`."""
     a = obs_size
     b = a + action_size
+    extra = b + 3 + obs_size + int(discounted)
     return Transition(
         obs=rows[:, :a],
         action=rows[:, a:b],
@@ -113,11 +131,12 @@ def unpack(
         terminated=rows[:, b + 1 + obs_size],
         truncated=rows[:, b + 2 + obs_size],
         discount=rows[:, b + 3 + obs_size] if discounted else None,
+        critic_extra=rows[:, extra : extra + extra_size] if extra_size else None,
     )
 
 
 def init_replay(
-    capacity: int, obs_size: int, action_size: int, discounted: bool = False
+    capacity: int, obs_size: int, action_size: int, discounted: bool = False, extra_size: int = 0
 ) -> ReplayState:
     """An empty buffer of `capacity` rows.
 
@@ -126,6 +145,7 @@ def init_replay(
       obs_size: dimension of the observation.
       action_size: dimension of the action.
       discounted: hold `Transition.discount` too (a run with `n_step` above 1).
+      extra_size: hold `Transition.critic_extra` of this length too (0: none).
 
     Returns:
       A `ReplayState` of zeros with `size == insert_pos == 0`.
@@ -137,12 +157,15 @@ def init_replay(
         raise ValueError(f"replay capacity must be positive, got {capacity}")
     zero = jnp.zeros((), jnp.int32)
     return ReplayState(
-        rows=jnp.zeros((capacity, row_width(obs_size, action_size, discounted)), jnp.float32),
+        rows=jnp.zeros(
+            (capacity, row_width(obs_size, action_size, discounted, extra_size)), jnp.float32
+        ),
         insert_pos=zero,
         size=zero,
         obs_size=obs_size,
         action_size=action_size,
         discounted=discounted,
+        extra_size=extra_size,
     )
 
 
@@ -197,7 +220,7 @@ def sample(state: ReplayState, key: jax.Array, batch_size: int) -> Transition:
       A `Transition` with leading axis `batch_size`.
     """
     (rows,) = sample_rows(state, key, 1, batch_size)
-    return unpack(rows, state.obs_size, state.action_size, state.discounted)
+    return unpack(rows, state.obs_size, state.action_size, state.discounted, state.extra_size)
 
 
 def sample_rows(state: ReplayState, key: jax.Array, num_batches: int, batch_size: int) -> jax.Array:

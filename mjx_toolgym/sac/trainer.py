@@ -11,6 +11,7 @@ the same `init` and `epoch` from a host loop that logs, evaluates and checkpoint
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections.abc import Callable
@@ -148,6 +149,25 @@ def eval_keys(count: int) -> jax.Array:
     return jax.vmap(jax.random.PRNGKey)(EVAL_SEED_BASE + jnp.arange(count))
 
 
+@dataclasses.dataclass(frozen=True)
+class CriticExtra:
+    """What the critics see beside the networks' inputs: an asymmetric critic.
+
+    The actor, its evaluation and its export never see these; the replay keeps them beside
+    each transition (`replay.Transition.critic_extra`) and the critics read them at its
+    observation and at its next one alike.
+
+    Attributes:
+      fn: maps the vmapped env state before a step to `(num_envs, size)` float32 inputs
+        (constant over an episode, so that they hold at the transition's next observation
+        too: an auto-reset replaces the state's after the step).
+      size: how many inputs.
+    """
+
+    fn: Callable
+    size: int
+
+
 @flax.struct.dataclass
 class _Parts:
     """The static pieces the jitted functions close over (built once per run)."""
@@ -159,6 +179,11 @@ class _Parts:
     constrain: Callable = flax.struct.field(pytree_node=False)
     input_fn: Callable = flax.struct.field(pytree_node=False)
     input_size: int = flax.struct.field(pytree_node=False)
+    critic_extra: CriticExtra | None = flax.struct.field(pytree_node=False, default=None)
+
+    @property
+    def extra_size(self) -> int:
+        return 0 if self.critic_extra is None else self.critic_extra.size
 
     def normalize(self, normalizer: Any, inputs: jax.Array) -> jax.Array:
         return networks.normalize(normalizer, inputs) if self.config.normalize_obs else inputs
@@ -174,7 +199,7 @@ def _init(parts: _Parts, key: jax.Array) -> TrainState:
     obs_size, action_size = env.observation_size, env.action_size
     key, actor_key, env_key = jax.random.split(key, 3)
     actor_params, critic_params = networks.init_params(
-        parts.nets, actor_key, parts.input_size, action_size
+        parts.nets, actor_key, parts.input_size, action_size, parts.extra_size
     )
     log_alpha = jnp.asarray(math.log(config.init_alpha), jnp.float32)
     env_state = jax.vmap(env.reset)(jax.random.split(env_key, config.num_envs))
@@ -188,7 +213,11 @@ def _init(parts: _Parts, key: jax.Array) -> TrainState:
         alpha_opt=parts.optimizers.alpha.init(log_alpha),
         normalizer=networks.init_normalizer(parts.input_size),
         replay=replay.init_replay(
-            config.buffer_capacity, obs_size, action_size, discounted=config.n_step > 1
+            config.buffer_capacity,
+            obs_size,
+            action_size,
+            discounted=config.n_step > 1,
+            extra_size=parts.extra_size,
         ),
         env_state=env_state,
         episode_return=jnp.zeros((config.num_envs,)),
@@ -196,7 +225,9 @@ def _init(parts: _Parts, key: jax.Array) -> TrainState:
         env_steps=jnp.zeros((), jnp.int32),
         grad_steps=jnp.zeros((), jnp.int32),
         eval_actor_params=init_eval_actor(config, actor_params),
-        nstep_window=nstep.init_window(config.n_step, config.num_envs, obs_size, action_size),
+        nstep_window=nstep.init_window(
+            config.n_step, config.num_envs, obs_size, action_size, parts.extra_size
+        ),
     )
 
 
@@ -207,7 +238,9 @@ def _gradient_steps(parts: _Parts, state: TrainState, key: jax.Array):
     def prepare(rows: jax.Array) -> replay.Transition:
         buffer = state.replay
         sampled = parts.constrain(
-            replay.unpack(rows, buffer.obs_size, buffer.action_size, buffer.discounted)
+            replay.unpack(
+                rows, buffer.obs_size, buffer.action_size, buffer.discounted, buffer.extra_size
+            )
         )
         return sampled.replace(
             obs=parts.inputs(state.normalizer, sampled.obs),
@@ -278,6 +311,7 @@ def _env_step(parts: _Parts, state: TrainState, _):
         next_obs=info["final_obs"],
         terminated=info["terminated"],
         truncated=info["truncated"],
+        critic_extra=None if parts.critic_extra is None else parts.critic_extra.fn(state.env_state),
     )
     # A non-finite physics step was rolled back and truncated; its transition says nothing
     # about the dynamics, so it never enters the buffer (its reward is finite regardless).
@@ -388,6 +422,7 @@ def make_train_fns(
     eval_env: Any = None,
     mesh: Any = None,
     input_fn: Callable | None = None,
+    critic_extra: CriticExtra | None = None,
 ) -> TrainFns:
     """Builds the networks and optimisers of `config` and the functions that train on `env`.
 
@@ -403,6 +438,8 @@ def make_train_fns(
         the encoding of `config.features` (the task's layer passes `obs.network_inputs`, as
         `mjx_toolgym.training` does); None: the observations themselves. The replay buffer
         keeps observations; the normaliser's statistics and every network call see inputs.
+      critic_extra: the critics' further inputs (`CriticExtra`, an asymmetric critic);
+        None: the critics see what the actor sees.
     """
     from mjx_toolgym.sac import parallel
 
@@ -422,6 +459,7 @@ def make_train_fns(
         constrain=parallel.batch_constraint(mesh),
         input_fn=input_fn,
         input_size=input_size,
+        critic_extra=critic_extra,
     )
     bare_env = env.unwrapped if eval_env is None else eval_env
 
@@ -441,16 +479,17 @@ def train(
     env: Any,
     eval_env: Any = None,
     input_fn: Callable | None = None,
+    critic_extra: CriticExtra | None = None,
 ) -> tuple[TrainState, dict[str, jax.Array]]:
     """Trains from `key` for `config.num_epochs` epochs: pure, jittable, vmappable over keys.
 
-    `env`, `eval_env` and `input_fn` are `make_train_fns`'s.
+    `env`, `eval_env`, `input_fn` and `critic_extra` are `make_train_fns`'s.
 
     Returns:
       The final state and the per-epoch metrics (leading axis: epochs), with the held-out
       evaluation of the final policy (`update.eval_actor`) under `final_eval`.
     """
-    fns = make_train_fns(config, env, eval_env, input_fn=input_fn)
+    fns = make_train_fns(config, env, eval_env, input_fn=input_fn, critic_extra=critic_extra)
     state = fns.init(key)
     state, history = jax.lax.scan(lambda s, _: fns.epoch(s), state, None, config.num_epochs)
     history["final_eval"] = fns.evaluate(

@@ -161,7 +161,13 @@ def sac_gradient_step(
     # critic's optimiser step.
     actor_critic = critic_params if config.update_order == "sequential" else state.critic_params
     (actor_loss, actor_aux), actor_grads = jax.value_and_grad(losses.actor_loss, has_aux=True)(
-        state.actor_params, actor_critic, state.log_alpha, batch.obs, actor_key, nets
+        state.actor_params,
+        actor_critic,
+        state.log_alpha,
+        batch.obs,
+        actor_key,
+        nets,
+        batch.critic_extra,
     )
     updates, actor_opt = optimizers.actor.update(actor_grads, state.actor_opt)
     actor_params = optax.apply_updates(state.actor_params, updates)
