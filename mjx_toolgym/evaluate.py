@@ -36,7 +36,6 @@ import sys
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from mjx_toolgym import obs as obs_lib
 from mjx_toolgym._cli import (
     UsageError,
     check_out_dir,
@@ -68,6 +67,7 @@ from mjx_toolgym.policy import (
     policy_task,
     pretrained_dir,
     pretrained_path,
+    task_observation_size,
 )
 from mjx_toolgym.tasks import MOVING_GRASP, TOOLS
 
@@ -208,7 +208,13 @@ def _load_policies(paths: Sequence[str], tool: str | None) -> list[Any]:
     policies = []
     for path in paths:
         try:
-            policy = load_policy(path, observation_size=obs_lib.OBSERVATION_SIZE)
+            policy = load_policy(path)
+            expected = task_observation_size(policy)
+            if policy.observation_size != expected:
+                raise PolicyFileError(
+                    f"{path} takes observations of size {policy.observation_size}; the task "
+                    f"it records gives {expected}"
+                )
         except PolicyFileError as err:
             raise UsageError(f"--policy={path!r}: {err}") from err
         if tool is not None and policy.tool != tool:

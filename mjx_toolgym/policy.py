@@ -32,13 +32,7 @@ from typing import Any
 import numpy as np
 
 from mjx_toolgym._cli import atomic_write, package_versions
-from mjx_toolgym.obs import (
-    ACTION_SIZE,
-    FEATURES,
-    OBS_LAYOUT,
-    OBSERVATION_SIZE,
-    network_inputs,
-)
+from mjx_toolgym.obs import ACTION_SIZE, FEATURES, OBSERVATION_SIZE, network_inputs
 
 FORMAT = "mjx_toolgym.policy"
 FORMAT_VERSION = 1
@@ -100,12 +94,14 @@ def export_policy(
     Raises:
       ValueError: the normaliser's size is not the input size of `config.features`.
     """
+    from mjx_toolgym import feedback
     from mjx_toolgym.tasks import make_task_config, task_overrides
 
     overrides = task_overrides(config)
     task = make_task_config(**overrides)
     layers = _dense_layers(actor_params)
-    input_size = FEATURES[config.features]
+    observation_size = feedback.observation_size(task)
+    input_size = FEATURES[config.features] + observation_size - OBSERVATION_SIZE
     if np.shape(normalizer.mean) != (input_size,):
         raise ValueError(
             f"normalizer has size {np.shape(normalizer.mean)}; features={config.features!r} "
@@ -116,9 +112,9 @@ def export_policy(
         "format_version": FORMAT_VERSION,
         "tool": config.tool,
         "anchor": bool(config.anchor),
-        "observation_size": OBSERVATION_SIZE,
+        "observation_size": observation_size,
         "action_size": ACTION_SIZE,
-        "obs_layout": {k: [s.start, s.stop] for k, s in OBS_LAYOUT.items()},
+        "obs_layout": {k: [s.start, s.stop] for k, s in feedback.observation_layout(task).items()},
         "features": config.features,
         "input_size": input_size,
         **{name: getattr(config, name) for name in OPTIONS_BEFORE_RECORD},
@@ -131,9 +127,7 @@ def export_policy(
         },
         "normalize_obs": bool(config.normalize_obs),
         "task_overrides": overrides,
-        "train_config": {
-            k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()
-        },
+        "train_config": _train_record(config),
         "selection": selection,
         "env_steps": None if env_steps is None else int(env_steps),
         "versions": package_versions(
@@ -153,13 +147,32 @@ def export_policy(
     return path
 
 
+RECORDED_WHERE_ON = ("wrist_ft", "prev_action", "pose_history", "asymmetric_critic")
+"""The run settings that a policy file's `train_config` holds only where they are on (the
+contact feedback's and the asymmetric critic's); a reader takes a missing one as off."""
+
+
+def _train_record(config: Any) -> dict[str, Any]:
+    """The run's settings as `metadata["train_config"]` records them (JSON lists for tuples)."""
+    record = {
+        k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()
+    }
+    for name in RECORDED_WHERE_ON:
+        if not record.get(name, True):
+            del record[name]
+    return record
+
+
 LOG_STD_RANGE = (-5.0, 2.0)
 """The actor's log-std bounds (`sac.networks.LOG_STD_MIN/MAX`, kept here so that a policy
 runs without jax; tests/test_export.py checks they agree)."""
 
 
 class NumpyPolicy:
-    """A loaded policy: `policy(obs) -> action`, deterministic, for (15,) or (N, 15) inputs.
+    """A loaded policy: `policy(obs) -> action`, deterministic, for (n,) or (N, n) inputs.
+
+    `n` is its `observation_size`: 15, plus the contact feedback its task records
+    (`feedback.observation_size`), which the env of that task (`policy_task`) appends.
 
     `policy.sample(obs, rng)` draws from the same tanh-Gaussian the policy trained with.
     Each observation goes through `obs.network_inputs` of the policy's `features`, then the
@@ -219,8 +232,9 @@ class NumpyPolicy:
             anchor = "with" if self.anchor else "without"
             raise ValueError(
                 f"observation has size {x.shape[-1]}; this {self.tool} policy (trained "
-                f"{anchor} the anchor) expects {self.observation_size}: build it with "
-                "mjx_toolgym.obs.build_observation for the policy's tool and anchor setting"
+                f"{anchor} the anchor) expects {self.observation_size}: take it from an env "
+                "of the policy's task (mjx_toolgym.policy.policy_task: its tool, anchor and "
+                "contact feedback)"
             )
         x = network_inputs(np, x, self.features)
         if self._normalize:
@@ -314,6 +328,27 @@ def policy_task(policy: NumpyPolicy, overrides: Mapping[str, Any]) -> dict[str, 
     recorded.pop("anchor", None)
     recorded.setdefault("contact", CONTACT_BEFORE_OPTION)
     return {**recorded, **overrides}
+
+
+def task_observation_size(policy: NumpyPolicy) -> int:
+    """The observation size of the task a policy was trained on (`policy_task`): 15 plus
+    the contact feedback its file records (`feedback.observation_size`).
+
+    Raises:
+      PolicyFileError: the file records a task this mjx_toolgym refuses; the message
+        names the option.
+    """
+    from mjx_toolgym.feedback import observation_size
+    from mjx_toolgym.tasks import make_task_config
+
+    try:
+        task = make_task_config(**policy_task(policy, {}))
+    except ValueError as err:
+        raise PolicyFileError(
+            f"the policy's recorded task is not a valid task ({err}); export it again with "
+            "python -m mjx_toolgym.export RUN_DIR"
+        ) from err
+    return observation_size(task)
 
 
 _PACKAGE_DIR = Path(__file__).resolve().parent

@@ -36,8 +36,8 @@ from typing import Any
 
 import numpy as np
 
+from mjx_toolgym import feedback, randomize
 from mjx_toolgym import obs as obs_lib
-from mjx_toolgym import randomize
 from mjx_toolgym.baselines import BASELINE_LABELS, make_baseline
 from mjx_toolgym.tasks import TOOLS, make_task_config, moving_grasp, tool_spec
 
@@ -371,9 +371,13 @@ def trained_randomized(policy: Any) -> bool:
 
 def policy_label(policy: Any) -> str:
     """The result label of a loaded policy: "SAC", or "SAC w/o anchor" for anchor=False;
-    `RANDOMIZED_SUFFIX` for one trained on the physics randomisation, so that it is a row
-    of its own beside the same method trained without it."""
+    the contact feedback it observes in brackets (`feedback.describe`) and
+    `RANDOMIZED_SUFFIX` for one trained on the physics randomisation, so that each is a row
+    of its own beside the same method trained without them."""
     label = "SAC" if policy.anchor else "SAC w/o anchor"
+    observed = feedback.describe(policy.metadata.get("task_overrides", {}))
+    if observed:
+        label += f" ({observed})"
     if trained_randomized(policy):
         label += RANDOMIZED_SUFFIX
     return label + SAMPLED_SUFFIX if isinstance(policy, SampledActions) else label
