@@ -28,6 +28,14 @@ from mjx_toolgym.assets import load_model, tooltip_offset
 from mjx_toolgym.engagement import engagement, engagement_geometry
 from mjx_toolgym.tasks import TaskConfig, check_reach, make_task_config, moving_grasp, tool_spec
 
+# MJX's physics, jitted once for the process: jit keeps one trace per argument shapes, so the
+# programs that reset or step a task (the auto-reset inside a step, the training epoch, the
+# held-out evaluation, every env of the same model) trace MuJoCo's forward pass once between
+# them, where inlined calls traced it again at each call site. Tracing is most of the time a
+# program takes to build on a CPU, even when the compiled program comes from the cache.
+_jax_forward = jax.jit(mjx.forward)
+_jax_step = jax.jit(mjx.step)
+
 METRIC_NAMES = (
     "success",
     "pos_error",
@@ -168,7 +176,8 @@ class ToolEnv(Env):
             draw = randomize.draw_of(episode)
             rand = randomize.mjx_state(draw, key, self._randomize, obs_lib.ACTION_SIZE)
         if forward:
-            data = mjx.forward(self._model_for(grasp, rand), data)
+            forward = _jax_forward if self.impl == "jax" else mjx.forward
+            data = forward(self._model_for(grasp, rand), data)
         info = {
             "key": key,
             "noise": jnp.asarray(episode["noise"], jnp.float32),
@@ -277,7 +286,8 @@ class ToolEnv(Env):
     ) -> mjx.Data:
         data = data.replace(ctrl=ctrl)
         model = self._model_for(grasp, rand)
-        return jax.lax.fori_loop(0, self.config.substeps, lambda _, d: mjx.step(model, d), data)
+        step = _jax_step if self.impl == "jax" else mjx.step
+        return jax.lax.fori_loop(0, self.config.substeps, lambda _, d: step(model, d), data)
 
     def step(self, state: State, action: jax.Array) -> State:
         """Advances one control step (`config.substeps` physics steps)."""

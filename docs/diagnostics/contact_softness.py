@@ -217,8 +217,8 @@ def contact_setting(setting: dict):
     """
     original, presets = assets._load_xml, assets.CONTACT_SOLIMP
 
-    def load(path: str):
-        model = copy.deepcopy(original(path))
+    def load(path: str, wrist_ft: bool = False):
+        model = copy.deepcopy(original(path, wrist_ft))
         apply_setting(model, setting)
         return model
 
