@@ -103,20 +103,46 @@ workers would each build them."""
 FIRST = (
     WARP_GROUP,
     "training",
+    "test_reproduce_paper",
+    "test_brax_peer",
+    "test_notebook",
+    "test_reliability::",
+    "test_train::",
+    "test_parallel",
     "bare_normal_wrench",
+    "test_parity[",
     "test_bench",
     "test_evaluate",
     "test_moving_grasp",
 )
-"""The groups handed out first: the longest, so that no worker is left with one of them
-while the other has finished."""
+"""The groups handed out first, the longest first (the main suite's and the slow tests'), so
+that no worker is left with one of them while the other has finished. An entry ending in
+`::` or `[` stands for every group it begins (`_group`'s groups of one slow test or tool)."""
+
+
+SHARED_PROGRAMS = {"tiny_train", "reference_run", "mjx_env"}
+"""The fixtures whose compiled programs a group's tests share."""
 
 
 def _group(item: pytest.Item) -> str:
-    if "warp" in item.name and item.get_closest_marker("slow") is not None:
+    slow = item.get_closest_marker("slow") is not None
+    if "warp" in item.name and slow:
         return WARP_GROUP
     module = item.path.stem
-    return next((name for name, files in GROUPS.items() if module in files), module)
+    group = next((name for name, files in GROUPS.items() if module in files), module)
+    if slow and group in GROUPS and not SHARED_PROGRAMS & set(item.fixturenames):
+        # A slow test that builds its own programs shares nothing with its group: alone,
+        # it can run on either worker.
+        return f"{module}::{item.originalname}"
+    if slow and module == "test_parity":
+        # Each slow tool's parity compiles its own reset and step: a group per tool.
+        params = getattr(item, "callspec", None)
+        return f"{module}[{params.params.get('expert_rollout', '') if params else ''}]"
+    return group
+
+
+def _covers(entry: str, group: str) -> bool:
+    return entry.endswith(("::", "[")) and group.startswith(entry)
 
 
 def pytest_collection_modifyitems(config, items):
@@ -128,6 +154,7 @@ def pytest_collection_modifyitems(config, items):
         group = _group(item)
         files = GROUPS.get(group, ())
         order = files.index(item.path.stem) if item.path.stem in files else 0
-        return (FIRST.index(group) if group in FIRST else len(FIRST), order)
+        first = [i for i, name in enumerate(FIRST) if group == name or _covers(name, group)]
+        return (first[0] if first else len(FIRST), order)
 
     items.sort(key=rank)  # stable: a file's tests keep their order

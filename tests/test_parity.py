@@ -27,7 +27,6 @@ open-end wrench and the tests marked slow the other three.
 """
 
 import math
-from concurrent.futures import ThreadPoolExecutor
 from typing import NamedTuple
 
 import jax
@@ -109,18 +108,20 @@ def _roll_out(fns) -> Rollout:
 
 
 @pytest.fixture(scope="module")
-def rollouts(request, mjx_env) -> dict[str, Rollout]:
-    """The rollouts of every tool that the selected tests ask for, two tools at a time.
+def rollouts(mjx_env):
+    """`rollouts(tool)`: that tool's `Rollout`, rolled out the first time a test asks for it.
 
-    XLA compiles and runs without Python's lock, so on a machine of two cores or more two
-    tools' programs compile side by side: their compiles are most of this module's time.
+    One tool at a time, so that pytest-xdist can hand the slow tools to both workers
+    (tests/conftest.py puts each slow tool's tests in a group of its own).
     """
-    selected = [item for item in request.session.items if item.module is request.module]
-    params = [getattr(item, "callspec", None) for item in selected]
-    tools = sorted({p.params["expert_rollout"] for p in params if p and p.params})
-    envs = {tool: mjx_env(tool, auto_reset=False) for tool in tools}
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        return dict(zip(tools, pool.map(_roll_out, envs.values()), strict=True))
+    done: dict[str, Rollout] = {}
+
+    def get(tool: str) -> Rollout:
+        if tool not in done:
+            done[tool] = _roll_out(mjx_env(tool, auto_reset=False))
+        return done[tool]
+
+    return get
 
 
 MAIN_SUITE_TOOL = "normal_wrench"
@@ -136,7 +137,7 @@ MAIN_SUITE_TOOL = "normal_wrench"
 def expert_rollout(request, rollouts, mjx_env):
     """(tool, its bare env, its rollout)."""
     tool = request.param
-    return tool, mjx_env(tool, auto_reset=False).env, rollouts[tool]
+    return tool, mjx_env(tool, auto_reset=False).env, rollouts(tool)
 
 
 def test_expert_engages_in_mjx(expert_rollout):
