@@ -110,14 +110,14 @@ FIRST = (
     "test_train::",
     "test_parallel",
     "bare_normal_wrench",
-    "test_parity[",
+    "test_parity.",
     "test_bench",
     "test_evaluate",
     "test_moving_grasp",
 )
 """The groups handed out first, the longest first (the main suite's and the slow tests'), so
 that no worker is left with one of them while the other has finished. An entry ending in
-`::` or `[` stands for every group it begins (`_group`'s groups of one slow test or tool)."""
+`::` or `.` stands for every group it begins (`_group`'s groups of one slow test or tool)."""
 
 
 SHARED_PROGRAMS = {"tiny_train", "reference_run", "mjx_env"}
@@ -135,20 +135,24 @@ def _group(item: pytest.Item) -> str:
         # it can run on either worker.
         return f"{module}::{item.originalname}"
     if slow and module == "test_parity":
-        # Each slow tool's parity compiles its own reset and step: a group per tool.
+        # Each slow tool's parity compiles its own reset and step: a group per tool. (No
+        # brackets in a group's name: xdist reads a nodeid ending in "]" as ungrouped.)
         params = getattr(item, "callspec", None)
-        return f"{module}[{params.params.get('expert_rollout', '') if params else ''}]"
+        return f"{module}.{params.params.get('expert_rollout', '') if params else ''}"
     return group
 
 
 def _covers(entry: str, group: str) -> bool:
-    return entry.endswith(("::", "[")) and group.startswith(entry)
+    return entry.endswith(("::", ".")) and group.startswith(entry)
 
 
 def pytest_collection_modifyitems(config, items):
     """Puts every test in its xdist group (`--dist loadgroup`), the longest groups first."""
     for item in items:
-        item.add_marker(pytest.mark.xdist_group(name=_group(item)))
+        name = _group(item)
+        if "]" in name:
+            raise pytest.UsageError(f"xdist group {name!r}: xdist ignores a name with ']'")
+        item.add_marker(pytest.mark.xdist_group(name=name))
 
     def rank(item: pytest.Item) -> tuple[int, int]:
         group = _group(item)
