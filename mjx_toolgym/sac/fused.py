@@ -173,6 +173,54 @@ def _critic_views(batch: Transition, both_obs: jax.Array) -> tuple[jax.Array, ja
     return critic_obs, jnp.stack([critic_obs, next_critic_obs])
 
 
+def _sample_actions(nets, unravel: Unravel, learner: FlatLearner, both_obs, shape, key):
+    """The actor's squashed actions and log-probabilities on `both_obs` (the batch's
+    observations and next observations, stacked), with their VJP in the flat actor;
+    `shape` is the batch's action shape.
+
+    The noise is drawn as the plain step draws it: the current actions from the second half
+    of `key`, the next ones from the first.
+    """
+    critic_key, actor_key = jax.random.split(key)
+    noise = jnp.stack([jax.random.normal(actor_key, shape), jax.random.normal(critic_key, shape)])
+
+    def act(actor_flat):
+        mean, log_std = nets.actor.apply(unravel.actor(actor_flat), both_obs)
+        u = mean + jnp.exp(log_std) * noise
+        return jnp.tanh(u), networks.tanh_gaussian_log_prob(mean, log_std, u)
+
+    return jax.vjp(act, learner.actor)
+
+
+def _update_actor_and_temperature(
+    config: TrainConfig,
+    optimizers: Any,
+    learner: FlatLearner,
+    actor_grads: jax.Array,
+    log_prob: jax.Array,
+    target_entropy: jax.Array,
+) -> tuple[FlatLearner, jax.Array]:
+    """The actor's optimiser step, its average (where kept) and the temperature's step."""
+    updates, actor_opt = optimizers.actor.update(actor_grads, learner.actor_opt)
+    actor = optax.apply_updates(learner.actor, updates)
+    alpha_loss, alpha_grad = jax.value_and_grad(losses.alpha_loss)(
+        learner.log_alpha, log_prob, target_entropy
+    )
+    updates, alpha_opt = optimizers.alpha.update(alpha_grad, learner.alpha_opt)
+    averaged = learner.eval_actor
+    if averaged is not None:
+        averaged = losses.polyak_update(averaged, actor, config.eval_actor_tau)
+    learner = learner.replace(
+        actor=actor,
+        log_alpha=optax.apply_updates(learner.log_alpha, updates),
+        actor_opt=actor_opt,
+        alpha_opt=alpha_opt,
+        grad_steps=learner.grad_steps + 1,
+        eval_actor=averaged,
+    )
+    return learner, alpha_loss
+
+
 def gradient_step(
     config: TrainConfig,
     nets: networks.SACNetworks,
@@ -198,18 +246,11 @@ def gradient_step(
     Returns:
       The learner after the step and the step's losses, mean Q and entropy estimate.
     """
-    critic_key, actor_key = jax.random.split(key)
-    shape = batch.action.shape
-    noise = jnp.stack([jax.random.normal(actor_key, shape), jax.random.normal(critic_key, shape)])
     both_obs = jnp.stack([batch.obs, batch.next_obs])
     critic_obs, both_critic_obs = _critic_views(batch, both_obs)
-
-    def act(actor_flat):
-        mean, log_std = nets.actor.apply(unravel.actor(actor_flat), both_obs)
-        u = mean + jnp.exp(log_std) * noise
-        return jnp.tanh(u), networks.tanh_gaussian_log_prob(mean, log_std, u)
-
-    (actions, log_probs), actor_vjp = jax.vjp(act, learner.actor)
+    (actions, log_probs), actor_vjp = _sample_actions(
+        nets, unravel, learner, both_obs, batch.action.shape, key
+    )
     action, next_action = actions[0], jax.lax.stop_gradient(actions[1])
     log_prob, next_log_prob = log_probs[0], log_probs[1]
     alpha = jnp.exp(learner.log_alpha)
@@ -250,32 +291,18 @@ def gradient_step(
         actor_loss, (d_action, d_log_prob) = jax.value_and_grad(actor_objective, argnums=(0, 1))(
             action, log_prob
         )
+    # Only the current observations' actions carry the actor's loss; the next ones' none.
     (actor_grads,) = actor_vjp(
         (
             jnp.stack([d_action, jnp.zeros_like(d_action)]),
             jnp.stack([d_log_prob, jnp.zeros_like(d_log_prob)]),
         )
     )
-    updates, actor_opt = optimizers.actor.update(actor_grads, learner.actor_opt)
-    actor = optax.apply_updates(learner.actor, updates)
     log_prob = jax.lax.stop_gradient(log_prob)
-    alpha_loss, alpha_grad = jax.value_and_grad(losses.alpha_loss)(
-        learner.log_alpha, log_prob, target_entropy
+    learner, alpha_loss = _update_actor_and_temperature(
+        config, optimizers, learner, actor_grads, log_prob, target_entropy
     )
-    updates, alpha_opt = optimizers.alpha.update(alpha_grad, learner.alpha_opt)
-    averaged = learner.eval_actor
-    if averaged is not None:
-        averaged = losses.polyak_update(averaged, actor, config.eval_actor_tau)
-    learner = FlatLearner(
-        actor=actor,
-        critics=jnp.stack([online, target]),
-        log_alpha=optax.apply_updates(learner.log_alpha, updates),
-        actor_opt=actor_opt,
-        critic_opt=critic_opt,
-        alpha_opt=alpha_opt,
-        grad_steps=learner.grad_steps + 1,
-        eval_actor=averaged,
-    )
+    learner = learner.replace(critics=jnp.stack([online, target]), critic_opt=critic_opt)
     metrics = {
         "critic_loss": critic_loss,
         "actor_loss": actor_loss,
