@@ -231,6 +231,44 @@ def keep_earlier_results(out: Path) -> list[Path]:
     return keep_earlier_files(out / name for name in RESULT_FILES)
 
 
+def write_tables(
+    stem: Path,
+    title: str,
+    intro: str,
+    table: str,
+    csv_table: str,
+    command: str,
+    fields: Mapping[str, Any],
+) -> None:
+    """Writes `stem`.md, .csv and .json, each atomically: the Markdown under a header of the
+    command, date and machine, the JSON a record of those, the package versions and the
+    protocol, then `fields`.
+
+    Args:
+      stem: the files' path without its suffix.
+      title: the Markdown's heading.
+      intro: the paragraph between the header and the table.
+      table: the Markdown table.
+      csv_table: the CSV text.
+      command: the command line that produced them.
+      fields: the JSON record's own entries, in order.
+    """
+    date = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
+    device = f"{platform.machine()}, {os.cpu_count()} CPU cores, {platform.platform()}"
+    header = f"# {title}\n\n`{command}`\n\n{date}; {device}\n\n{intro}\n\n"
+    atomic_write(stem.with_suffix(".md"), header + table + "\n")
+    atomic_write(stem.with_suffix(".csv"), csv_table)
+    record = {
+        "command": command,
+        "date": date,
+        "device": device,
+        "versions": package_versions(VERSIONED_PACKAGES),
+        "protocol": _protocol_record(),
+        **fields,
+    }
+    atomic_write(stem.with_suffix(".json"), json.dumps(record, indent=1))
+
+
 def write_results(out: Path, rows: Sequence[Mapping[str, Any]], command: str) -> str:
     """Writes the four `RESULT_FILES` into `out`, each atomically; returns the Markdown table.
 
@@ -241,10 +279,7 @@ def write_results(out: Path, rows: Sequence[Mapping[str, Any]], command: str) ->
     """
     out.mkdir(parents=True, exist_ok=True)
     table = markdown_table(rows)
-    date = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
-    device = f"{platform.machine()}, {os.cpu_count()} CPU cores, {platform.platform()}"
-    header = (
-        f"# Evaluation results\n\n`{command}`\n\n{date}; {device}\n\n"
+    intro = (
         f"Protocol: {POLICY_INSTANCES} instances per policy (training seed), "
         f"{BASELINE_INSTANCES} per baseline unless --episodes says otherwise; a run is a seed "
         f"(policy) or a block of {POLICY_INSTANCES} instances (baseline). Errors are the final "
@@ -252,20 +287,11 @@ def write_results(out: Path, rows: Sequence[Mapping[str, Any]], command: str) ->
         "as the episode ends, not counted where the tool is deeper in the head than its "
         "max_penetration at that step (removed by depth); engaged: the tool holds the head as "
         "the episode ends (docs/TASKS.md); deepest: the deepest tool-into-head penetration "
-        "of any step.\n\n"
+        "of any step."
     )
-    atomic_write(out / "results.md", header + table + "\n")
-    atomic_write(out / "results.csv", csv_text(rows))
-    record = {
-        "command": command,
-        "date": date,
-        "device": device,
-        "versions": package_versions(VERSIONED_PACKAGES),
-        "protocol": _protocol_record(),
-        "results": list(rows),
-        "tool_means": tool_means(rows),
-        "sim_gaps": sim_gaps(rows),
-    }
-    atomic_write(out / "results.json", json.dumps(record, indent=1))
+    fields = {"results": list(rows), "tool_means": tool_means(rows), "sim_gaps": sim_gaps(rows)}
+    write_tables(
+        out / "results", "Evaluation results", intro, table, csv_text(rows), command, fields
+    )
     atomic_write(out / "success_bars.png", plot_success(rows))
     return table

@@ -8,19 +8,15 @@ their time, as `report.keep_earlier_results` does for the plain evaluation's.
 from __future__ import annotations
 
 import csv
-import datetime
 import io
-import json
-import os
-import platform
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from mjx_toolgym._cli import atomic_write, keep_earlier_files, package_versions
-from mjx_toolgym.evaluation.report import VERSIONED_PACKAGES, _protocol_record, task_note
+from mjx_toolgym._cli import atomic_write, keep_earlier_files
+from mjx_toolgym.evaluation.report import _percent, task_note, write_tables
 
 SHIFT_FILES = ("shift.md", "shift.csv", "shift.json", "shift_heatmap.png")
 CSV_FIELDS = (
@@ -38,10 +34,6 @@ CSV_FIELDS = (
     "yaw_error_deg",
     "length",
 )
-
-
-def _percent(value: float) -> str:
-    return f"{100.0 * value:.1f}"
 
 
 def _series(rows: Sequence[Mapping[str, Any]]) -> list[tuple[str, str]]:
@@ -168,27 +160,16 @@ def write_shift_results(out: Path, rows: Sequence[Mapping[str, Any]], command: s
     """
     out.mkdir(parents=True, exist_ok=True)
     table = markdown_table(rows)
-    date = datetime.datetime.now().astimezone().isoformat(timespec="seconds")
-    device = f"{platform.machine()}, {os.cpu_count()} CPU cores, {platform.platform()}"
-    header = (
-        f"# Robustness evaluation\n\n`{command}`\n\n{date}; {device}\n\n"
+    intro = (
         "Each method on the protocol's instances (the plain evaluation's) in classic MuJoCo, "
         "once per shifted physics, each a fixed draw of the physics randomisation. Success is "
         "the protocol's engagement at the episode's end; the drop is nominal minus shifted "
         "success, in points; errors are the final true-tooltip errors. The clearance is a "
-        "side.\n\n"
+        "side."
     )
-    atomic_write(out / "shift.md", header + table + "\n")
-    atomic_write(out / "shift.csv", csv_text(rows))
-    record = {
-        "command": command,
-        "date": date,
-        "device": device,
-        "versions": package_versions(VERSIONED_PACKAGES),
-        "protocol": _protocol_record(),
-        "notes": shift_notes(rows),
-        "results": list(rows),
-    }
-    atomic_write(out / "shift.json", json.dumps(record, indent=1))
+    fields = {"notes": shift_notes(rows), "results": list(rows)}
+    write_tables(
+        out / "shift", "Robustness evaluation", intro, table, csv_text(rows), command, fields
+    )
     atomic_write(out / "shift_heatmap.png", plot_heatmap(rows))
     return table
