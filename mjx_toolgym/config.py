@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
+from collections.abc import Sequence
 from typing import Any
 
 from mjx_toolgym import _compat
@@ -197,6 +198,13 @@ def _fail(field: str, value: Any, fix: str) -> None:
     raise ValueError(f"{field}={value!r}: {fix}")
 
 
+def _check_choice(config: TrainConfig, field: str, choices: Sequence[str]) -> None:
+    """Fails unless `config.<field>` is one of `choices`, naming them."""
+    value = getattr(config, field)
+    if value not in choices:
+        _fail(field, value, f"choose one of {', '.join(choices)}")
+
+
 # Env steps are counted in an int32 scalar (`TrainState.env_steps`), on the device.
 MAX_TOTAL_STEPS = 2**31 - 1
 
@@ -247,8 +255,7 @@ def make_train_config(**overrides: Any) -> TrainConfig:
             _fail(name, overrides[name], f"unknown setting; valid: {', '.join(sorted(fields))}")
     overrides = {name: _typed(name, v, fields[name].type) for name, v in overrides.items()}
     config = TrainConfig(**overrides)
-    if config.tool not in TOOLS:
-        _fail("tool", config.tool, f"choose one of {', '.join(TOOLS)}")
+    _check_choice(config, "tool", TOOLS)
     _check_counts(config)
     _check_learner(config)
     _check_late_learning(config)
@@ -325,8 +332,7 @@ def _check_late_learning(config: TrainConfig) -> None:
             config.eval_actor_tau,
             "must be 0 (evaluate the trained actor) or in (0, 1] (the averaging rate, e.g. 0.005)",
         )
-    if config.lr_schedule not in LR_SCHEDULES:
-        _fail("lr_schedule", config.lr_schedule, f"choose one of {', '.join(LR_SCHEDULES)}")
+    _check_choice(config, "lr_schedule", LR_SCHEDULES)
     if not 0.0 <= config.lr_final_fraction <= 1.0:
         _fail(
             "lr_final_fraction",
@@ -337,10 +343,8 @@ def _check_late_learning(config: TrainConfig) -> None:
 
 def _check_lean_learner(config: TrainConfig) -> None:
     """The gradient step's build, the matmul dtype, n-step returns, the critics' LayerNorm."""
-    if config.learner not in LEARNERS:
-        _fail("learner", config.learner, f"choose one of {', '.join(LEARNERS)}")
-    if config.matmul_dtype not in MATMUL_DTYPES:
-        _fail("matmul_dtype", config.matmul_dtype, f"choose one of {', '.join(MATMUL_DTYPES)}")
+    _check_choice(config, "learner", LEARNERS)
+    _check_choice(config, "matmul_dtype", MATMUL_DTYPES)
     if not 1 <= config.n_step <= config.episode_length:
         _fail(
             "n_step",
@@ -382,22 +386,12 @@ def _check_sizes(config: TrainConfig) -> None:
 
 def _check_choices(config: TrainConfig) -> None:
     """The settings that name one of a few builds; the MJX implementation."""
-    if config.update_order not in UPDATE_ORDERS:
-        _fail("update_order", config.update_order, f"choose one of {', '.join(UPDATE_ORDERS)}")
-    if config.learn_gate not in LEARN_GATES:
-        _fail("learn_gate", config.learn_gate, f"choose one of {', '.join(LEARN_GATES)}")
-    if config.critic_layout not in CRITIC_LAYOUTS:
-        _fail(
-            "critic_layout",
-            config.critic_layout,
-            f"choose one of {', '.join(CRITIC_LAYOUTS)}",
-        )
-    if config.features not in FEATURES:
-        _fail("features", config.features, f"choose one of {', '.join(FEATURES)}")
-    if config.cuda_graphs not in CUDA_GRAPHS:
-        _fail("cuda_graphs", config.cuda_graphs, f"choose one of {', '.join(CUDA_GRAPHS)}")
-    if config.impl not in _compat.MJX_IMPLS:
-        _fail("impl", config.impl, f"choose one of {', '.join(_compat.MJX_IMPLS)}")
+    _check_choice(config, "update_order", UPDATE_ORDERS)
+    _check_choice(config, "learn_gate", LEARN_GATES)
+    _check_choice(config, "critic_layout", CRITIC_LAYOUTS)
+    _check_choice(config, "features", FEATURES)
+    _check_choice(config, "cuda_graphs", CUDA_GRAPHS)
+    _check_choice(config, "impl", _compat.MJX_IMPLS)
     if config.asymmetric_critic and not config.moving_grasp:
         _fail(
             "asymmetric_critic",
