@@ -124,7 +124,10 @@ class TrainConfig:
         times each).
       xla_deterministic: ask XLA for deterministic GPU kernels (bit-identical GPU reruns;
         slower, see docs/RELIABILITY.md; the CPU is deterministic without it) (CLI only).
-      impl: the MJX implementation the envs run on (`env.MJX_IMPLS`): "jax", or "warp"
+      impl: the physics the training envs run on (`TRAIN_IMPLS`): "classic" (C MuJoCo,
+        stepped from the host, `classic_batch`: about ten times MJX's env steps per second
+        on a CPU; the fixed grasp without randomisation or feedback, one device, and the
+        held-out episodes in MJX), or the MJX implementation (`env.MJX_IMPLS`): "jax", or "warp"
         (MuJoCo Warp's kernels; needs warp-lang, trains on one device, not under a `vmap`
         over seeds). The networks and the replay are JAX either way.
     """
@@ -204,6 +207,9 @@ def _check_choice(config: TrainConfig, field: str, choices: Sequence[str]) -> No
     if value not in choices:
         _fail(field, value, f"choose one of {', '.join(choices)}")
 
+
+TRAIN_IMPLS = (*_compat.MJX_IMPLS, "classic")
+"""Values of `TrainConfig.impl`: the MJX implementations, and "classic" (C MuJoCo's envs)."""
 
 # Env steps are counted in an int32 scalar (`TrainState.env_steps`), on the device.
 MAX_TOTAL_STEPS = 2**31 - 1
@@ -391,7 +397,7 @@ def _check_choices(config: TrainConfig) -> None:
     _check_choice(config, "critic_layout", CRITIC_LAYOUTS)
     _check_choice(config, "features", FEATURES)
     _check_choice(config, "cuda_graphs", CUDA_GRAPHS)
-    _check_choice(config, "impl", _compat.MJX_IMPLS)
+    _check_choice(config, "impl", TRAIN_IMPLS)
     if config.asymmetric_critic and not config.moving_grasp:
         _fail(
             "asymmetric_critic",
@@ -411,3 +417,21 @@ def _check_choices(config: TrainConfig) -> None:
         problem = _compat.check_warp_importable()
         if problem:
             _fail("impl", config.impl, f"{problem}; or impl 'jax'")
+    if config.impl == "classic":
+        _check_classic(config)
+
+
+def _check_classic(config: TrainConfig) -> None:
+    """What the classic-MuJoCo training envs (`classic_batch`) do not simulate or run on."""
+    from mjx_toolgym.classic_batch import unsupported_options
+
+    problems = unsupported_options(make_task_config(**task_overrides(config)))
+    if problems:
+        _fail(
+            "impl",
+            config.impl,
+            f"the classic-MuJoCo training envs do not simulate {', '.join(problems)}; "
+            "drop them or use impl 'jax'",
+        )
+    if config.devices > 1:
+        _fail("devices", config.devices, "impl 'classic' trains on one device; set devices=1")

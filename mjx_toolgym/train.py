@@ -1,8 +1,9 @@
 """`python -m mjx_toolgym.train`: train SAC on a ToolGym task, with logs, checkpoints, resume.
 
-With no arguments it trains the normal wrench on the CPU with a small batch (minutes), prints
-progress, and ends with the held-out success rate and where the run was saved. Settings come
-from `TrainConfig`'s defaults, then a TOML file (`--config train/paper.toml`), then flags.
+With no arguments it trains the normal wrench on the CPU (`train/cpu.toml`: envs in C
+MuJoCo, minutes), prints progress, and ends with the held-out success rate and where the
+run was saved. Settings come from `TrainConfig`'s defaults, then a TOML file (`--config
+gpu`, a path or a packaged name; `DEFAULT_CONFIG` when none is given), then flags.
 Bad input gets one line on stderr naming the setting, the value and the fix, and exit code 2;
 nothing already saved is touched. `--precompile` builds and compiles a run's programs into
 JAX's persistent compilation cache and exits, so that the run itself starts training at once.
@@ -33,6 +34,10 @@ from mjx_toolgym.train_progress import Progress, compile_note, format_duration, 
 
 PROG = "python -m mjx_toolgym.train"
 CLI_ONLY = ("run_dir", "resume", "config", "precompile")
+
+
+DEFAULT_CONFIG = "cpu"
+"""The packaged config a new run without `--config` starts from (`train/cpu.toml`)."""
 
 
 def configs_dir() -> Path:
@@ -86,7 +91,11 @@ def build_parser(defaults: TrainConfig):
         description="Train SAC on a ToolGym task in MJX.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    parser.add_argument("--config", help="TOML file (or packaged name, e.g. 'paper') of settings")
+    parser.add_argument(
+        "--config",
+        help=f"TOML file (or packaged name: {DEFAULT_CONFIG}, paper, gpu) of settings; a new "
+        f"run without it uses {DEFAULT_CONFIG!r} (the CPU default), a resumed one its own",
+    )
     parser.add_argument("--run-dir", help="where to save the run (default runs/<tool>_..._s<seed>)")
     parser.add_argument("--resume", action="store_true", help="continue the run in --run-dir")
     parser.add_argument(
@@ -150,12 +159,15 @@ def parse_args(argv: Sequence[str]) -> tuple[TrainConfig, Path, bool, dict[str, 
 
     pre = argparse.ArgumentParser(add_help=False)
     pre.add_argument("--config")
+    pre.add_argument("--resume", action="store_true")
     known, _ = pre.parse_known_args(argv)
-    file_values = load_config_file(known.config) if known.config else {}
+    # A resumed run's own settings stand in for the default file's (below).
+    config_name = known.config or (None if known.resume else DEFAULT_CONFIG)
+    file_values = load_config_file(config_name) if config_name else {}
     try:
         defaults = make_train_config(**file_values)
     except ValueError as err:
-        raise UsageError(f"--config={known.config!r}: {err}") from err
+        raise UsageError(f"--config={config_name!r}: {err}") from err
     config, args = _config_from_flags(defaults, argv)
     run_dir = Path(args.run_dir) if args.run_dir else runs.default_run_dir(config)
     saved = runs.saved_settings(run_dir) if args.resume else None
@@ -168,7 +180,7 @@ def parse_args(argv: Sequence[str]) -> tuple[TrainConfig, Path, bool, dict[str, 
             pass  # a record this version refuses: check_run_dir names the differing setting
         else:
             config, args = _config_from_flags(resumed_defaults, argv)
-    extra = {"config_file": known.config, "precompile": args.precompile}
+    extra = {"config_file": config_name, "precompile": args.precompile}
     return config, run_dir, args.resume, extra
 
 
@@ -376,7 +388,7 @@ def run(config: TrainConfig, run_dir: Path, resume: bool, extra: dict[str, Any])
     progress = Progress(config, logger, start_time, compile_s)
     try:
         result = loop.run_config_epochs(
-            compiled["epoch"],
+            compiled.get("epoch", programs.epoch),
             state,
             config,
             evaluate=compiled["evaluate"],

@@ -69,7 +69,20 @@ def make_critic_extra(config: TrainConfig) -> trainer.CriticExtra | None:
 
 
 def make_train_fns(config: TrainConfig, mesh: Any = None) -> trainer.TrainFns:
-    """`sac.trainer.make_train_fns` on the envs of `config` (`make_envs`) and its encoding."""
+    """`sac.trainer.make_train_fns` on the envs of `config` (`make_envs`) and its encoding.
+
+    On `impl="classic"` the training envs are C MuJoCo's (`classic_batch.BatchedClassicEnv`,
+    seeded by the run's seed) and the epoch is a `sac.host.HostEpoch`; the held-out
+    episodes still run in MJX, as every run's do.
+    """
+    if config.impl == "classic":
+        from mjx_toolgym.classic_batch import BatchedClassicEnv
+        from mjx_toolgym.sac import host
+
+        task = make_task_config(**task_overrides(config))
+        host_env = BatchedClassicEnv(config.tool, task, config.num_envs, seed=config.seed)
+        eval_env = make_env(config.tool, auto_reset=False, **task_overrides(config))
+        return host.make_host_train_fns(config, host_env, eval_env, make_input_fn(config))
     env, eval_env = make_envs(config)
     return trainer.make_train_fns(
         config,
@@ -110,12 +123,14 @@ def jit_train_fns(config: TrainConfig, mesh: Any) -> JittedTrainFns:
     fns = make_train_fns(config, mesh)
     state_shape = jax.eval_shape(fns.init, jax.random.PRNGKey(0))
     shardings = parallel.state_shardings(state_shape, mesh)
+    # A host epoch (impl "classic") steps its envs from Python and jits its own parts.
+    host = config.impl == "classic"
     return JittedTrainFns(
         fns=fns,
         state_shape=state_shape,
         shardings=shardings,
         init=jax.jit(fns.init, out_shardings=shardings),
-        epoch=trainer.jit_epoch(fns, config, shardings),
+        epoch=fns.epoch if host else trainer.jit_epoch(fns, config, shardings),
         evaluate=jax.jit(fns.evaluate),
     )
 
@@ -138,18 +153,22 @@ def lowerings(
       held_out: the held-out evaluation keys (`trainer.eval_keys`).
 
     Returns:
-      name ("init", "epoch", "evaluate") -> a function that lowers that program.
+      name ("init", "epoch", "evaluate") -> a function that lowers that program; no "epoch"
+      for a host epoch (impl "classic").
     """
     state = jax.tree_util.tree_map(
         lambda leaf, sharding: jax.ShapeDtypeStruct(leaf.shape, leaf.dtype, sharding=sharding),
         programs.state_shape,
         programs.shardings,
     )
-    return {
+    lower_fns = {
         "init": lambda: programs.init.lower(key),
         "epoch": lambda: programs.epoch.lower(state),
         "evaluate": lambda: programs.evaluate.lower(state.actor_params, state.normalizer, held_out),
     }
+    if not hasattr(programs.epoch, "lower"):
+        del lower_fns["epoch"]  # a host epoch: its jitted parts compile at its first call
+    return lower_fns
 
 
 def _timed_compile(lowered: jax.stages.Lowered, lower_s: float) -> tuple[Any, float]:

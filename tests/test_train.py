@@ -282,7 +282,7 @@ def test_a_run_stopped_before_its_first_checkpoint_is_named_with_the_fix(tmp_pat
 
 
 def test_resume_takes_the_saved_settings_and_flags_over_them(tmp_path):
-    from mjx_toolgym.train import parse_args
+    from mjx_toolgym.train import DEFAULT_CONFIG, load_config_file, parse_args
 
     run = tmp_path / "run"
     run.mkdir()
@@ -296,8 +296,19 @@ def test_resume_takes_the_saved_settings_and_flags_over_them(tmp_path):
     assert config == dataclasses.replace(saved, contact=CONTACT_BEFORE_OPTION)
     config, *_ = parse_args(["--run-dir", str(run), "--resume", "--total-steps", "160"])
     assert config == dataclasses.replace(saved, contact=CONTACT_BEFORE_OPTION, total_steps=160)
-    fresh, *_ = parse_args(["--run-dir", str(run)])  # not a resume: the defaults
-    assert fresh.num_envs == run_config.TrainConfig().num_envs
+    fresh, *_ = parse_args(["--run-dir", str(run)])  # not a resume: the default config
+    assert fresh.num_envs == load_config_file(DEFAULT_CONFIG)["num_envs"] != saved.num_envs
+
+
+def test_a_new_run_without_config_trains_the_cpu_default_on_classic_envs(tmp_path):
+    from mjx_toolgym.train import DEFAULT_CONFIG, load_config_file, parse_args
+
+    config, _, _, extra = parse_args(["--run-dir", str(tmp_path / "run")])
+    assert config == run_config.make_train_config(**load_config_file(DEFAULT_CONFIG))
+    assert (config.impl, extra["config_file"]) == ("classic", DEFAULT_CONFIG)
+    # Another file replaces it whole: what it leaves out is TrainConfig's default.
+    gpu, *_ = parse_args(["--config", "gpu", "--run-dir", str(tmp_path / "gpu")])
+    assert (gpu.impl, gpu.n_step) == ("jax", 1)
 
 
 @pytest.mark.parametrize("value", [0, 0.0, 0.25, 1, 1.0])

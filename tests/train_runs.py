@@ -49,8 +49,23 @@ def _flags(settings: dict) -> list[str]:
     return flags
 
 
-TINY_FLAGS = _flags(TINY)
-"""`TINY` as `python -m mjx_toolgym.train` flags."""
+def _library_defaults_of_cli_config() -> dict:
+    """`TrainConfig`'s own defaults of the settings the CLI's default config sets and TINY not.
+
+    A CLI run without `--config` starts from `train.DEFAULT_CONFIG`; with these flags too it
+    trains what `make_train_config(**TINY)` builds, so its programs are `tiny_train`'s.
+    """
+    import tomllib
+
+    from mjx_toolgym.train import DEFAULT_CONFIG, configs_dir
+
+    keys = tomllib.loads((configs_dir() / f"{DEFAULT_CONFIG}.toml").read_text())
+    defaults = run_config.TrainConfig()
+    return {key: getattr(defaults, key) for key in keys if key not in TINY}
+
+
+TINY_FLAGS = _flags({**TINY, **_library_defaults_of_cli_config()})
+"""`TINY` as `python -m mjx_toolgym.train` flags (over the default config's settings)."""
 
 
 def train_cmd(run_dir: Path, *extra: str) -> list[str]:

@@ -180,6 +180,7 @@ class _Parts:
     input_fn: Callable = flax.struct.field(pytree_node=False)
     input_size: int = flax.struct.field(pytree_node=False)
     critic_extra: CriticExtra | None = flax.struct.field(pytree_node=False, default=None)
+    host: bool = flax.struct.field(pytree_node=False, default=False)
 
     @property
     def extra_size(self) -> int:
@@ -202,7 +203,12 @@ def _init(parts: _Parts, key: jax.Array) -> TrainState:
         parts.nets, actor_key, parts.input_size, action_size, parts.extra_size
     )
     log_alpha = jnp.asarray(math.log(config.init_alpha), jnp.float32)
-    env_state = jax.vmap(env.reset)(jax.random.split(env_key, config.num_envs))
+    if parts.host:
+        # Host envs hold their own physics: the state keeps their observations, which the
+        # host epoch fills in (`sac.host`).
+        env_state = jnp.zeros((config.num_envs, obs_size), jnp.float32)
+    else:
+        env_state = jax.vmap(env.reset)(jax.random.split(env_key, config.num_envs))
     return TrainState(
         actor_params=actor_params,
         critic_params=critic_params,
@@ -291,31 +297,75 @@ def _learn(parts: _Parts, state: TrainState, key: jax.Array):
     return jax.lax.cond(ready, run, skip, state)
 
 
-def _env_step(parts: _Parts, state: TrainState, _):
-    """One step of every env, its transitions into the buffer, then the learning."""
+@flax.struct.dataclass
+class StepOutcome:
+    """What a step of every env gave, as the learner records it (leading axis: envs).
+
+    Attributes:
+      reward: the step's reward.
+      final_obs: the observation the step ended in (an ended episode's last).
+      terminated: 1 where the episode ended without a bootstrap.
+      truncated: 1 where it was cut (bootstrap from `final_obs`).
+      done: 1 where either.
+      success: 1 where the task counted as solved after the step.
+      nonfinite: 1 where the physics diverged; that transition never enters the buffer.
+    """
+
+    reward: jax.Array
+    final_obs: jax.Array
+    terminated: jax.Array
+    truncated: jax.Array
+    done: jax.Array
+    success: jax.Array
+    nonfinite: jax.Array
+
+
+def _choose_action(
+    parts: _Parts, state: TrainState, obs: jax.Array, action_key: jax.Array, random_key: jax.Array
+):
+    """The acting policy's actions for `obs` (uniform ones during the warm-up), and its inputs."""
     config = parts.config
-    key, action_key, random_key, learn_key = jax.random.split(state.key, 4)
-    obs = state.env_state.obs
     inputs = parts.input_fn(obs)
     policy_action, _ = networks.sample_action(
         state.actor_params, parts.nets.actor, parts.normalize(state.normalizer, inputs), action_key
     )
     random_action = jax.random.uniform(random_key, policy_action.shape, minval=-1, maxval=1)
     action = jnp.where(state.env_steps < config.warmup_steps, random_action, policy_action)
-    next_env_state = jax.vmap(parts.env.step)(state.env_state, action)
-    info = next_env_state.info
+    return action, inputs
+
+
+def _record_and_learn(
+    parts: _Parts,
+    state: TrainState,
+    step: tuple[jax.Array, jax.Array, jax.Array, StepOutcome, Any],
+    next_env_state: Any,
+    learn_key: jax.Array,
+):
+    """Puts a step's transitions into the buffer, updates the statistics, then learns.
+
+    Args:
+      parts: the run's static pieces.
+      state: the train state the step was taken from.
+      step: `(obs, inputs, action, outcome, critic_extra)`: the observations acted on, their
+        network inputs, the actions, what the step gave, and the critics' extra inputs (or
+        None).
+      next_env_state: what the state's `env_state` becomes (the envs after the step).
+      learn_key: the key of the gradient steps.
+    """
+    config = parts.config
+    obs, inputs, action, outcome, critic_extra = step
     transition = replay.Transition(
         obs=obs,
         action=action,
-        reward=next_env_state.reward,
-        next_obs=info["final_obs"],
-        terminated=info["terminated"],
-        truncated=info["truncated"],
-        critic_extra=None if parts.critic_extra is None else parts.critic_extra.fn(state.env_state),
+        reward=outcome.reward,
+        next_obs=outcome.final_obs,
+        terminated=outcome.terminated,
+        truncated=outcome.truncated,
+        critic_extra=critic_extra,
     )
     # A non-finite physics step was rolled back and truncated; its transition says nothing
     # about the dynamics, so it never enters the buffer (its reward is finite regardless).
-    valid = next_env_state.metrics["nonfinite"] == 0
+    valid = outcome.nonfinite == 0
     window = state.nstep_window
     if window is not None:
         window, transition, valid = nstep.advance(window, transition, valid, config.discount)
@@ -325,14 +375,13 @@ def _env_step(parts: _Parts, state: TrainState, _):
         if config.normalize_obs
         else state.normalizer
     )
-    episode_return = state.episode_return + next_env_state.reward
-    done = next_env_state.done
+    episode_return = state.episode_return + outcome.reward
+    done = outcome.done
     state = state.replace(
         replay=new_replay,
         normalizer=normalizer,
         env_state=next_env_state,
         episode_return=jnp.where(done > 0, 0.0, episode_return),
-        key=key,
         env_steps=state.env_steps + config.num_envs,
         nstep_window=window,
     )
@@ -340,21 +389,40 @@ def _env_step(parts: _Parts, state: TrainState, _):
     step_metrics = {
         "episodes": jnp.sum(done),
         "return_sum": jnp.sum(episode_return * done),
-        "success_sum": jnp.sum(next_env_state.metrics["success"] * done),
-        "nonfinite": jnp.sum(next_env_state.metrics["nonfinite"]),
-        "reward": jnp.mean(next_env_state.reward),
+        "success_sum": jnp.sum(outcome.success * done),
+        "nonfinite": jnp.sum(outcome.nonfinite),
+        "reward": jnp.mean(outcome.reward),
         **learn_metrics,
     }
     return state, step_metrics
 
 
-def _epoch(parts: _Parts, state: TrainState):
-    """`steps_per_epoch` env steps scanned, and the epoch's metrics."""
-    step = functools.partial(_env_step, parts)
-    state, per_step = jax.lax.scan(step, state, None, length=parts.config.steps_per_epoch)
+def _env_step(parts: _Parts, state: TrainState, _):
+    """One step of every env, its transitions into the buffer, then the learning."""
+    key, action_key, random_key, learn_key = jax.random.split(state.key, 4)
+    obs = state.env_state.obs
+    action, inputs = _choose_action(parts, state, obs, action_key, random_key)
+    next_env_state = jax.vmap(parts.env.step)(state.env_state, action)
+    info = next_env_state.info
+    outcome = StepOutcome(
+        reward=next_env_state.reward,
+        final_obs=info["final_obs"],
+        terminated=info["terminated"],
+        truncated=info["truncated"],
+        done=next_env_state.done,
+        success=next_env_state.metrics["success"],
+        nonfinite=next_env_state.metrics["nonfinite"],
+    )
+    extra = None if parts.critic_extra is None else parts.critic_extra.fn(state.env_state)
+    step = (obs, inputs, action, outcome, extra)
+    return _record_and_learn(parts, state.replace(key=key), step, next_env_state, learn_key)
+
+
+def epoch_metrics(state: TrainState, per_step: dict[str, jax.Array]) -> dict[str, jax.Array]:
+    """An epoch's metrics from its steps' (`per_step`: leading axis steps) and its last state."""
     episodes = jnp.sum(per_step["episodes"])
     learner = (state.actor_params, state.critic_params, state.target_critic_params)
-    metrics = {
+    return {
         "episodes": episodes,
         "episode_return": jnp.sum(per_step["return_sum"]) / jnp.maximum(episodes, 1),
         "episode_success": jnp.sum(per_step["success_sum"]) / jnp.maximum(episodes, 1),
@@ -364,7 +432,13 @@ def _epoch(parts: _Parts, state: TrainState):
         "params_finite": _all_finite((*learner, state.log_alpha)).astype(jnp.float32),
         **{k: jnp.mean(per_step[k]) for k in LEARN_METRICS},
     }
-    return state, metrics
+
+
+def _epoch(parts: _Parts, state: TrainState):
+    """`steps_per_epoch` env steps scanned, and the epoch's metrics."""
+    step = functools.partial(_env_step, parts)
+    state, per_step = jax.lax.scan(step, state, None, length=parts.config.steps_per_epoch)
+    return state, epoch_metrics(state, per_step)
 
 
 def _policy(parts: _Parts, actor_params: Any, normalizer: Any, obs: jax.Array) -> jax.Array:
@@ -445,31 +519,55 @@ def make_train_fns(
 
     if mesh is not None:
         parallel.check_mesh_fits(config, mesh.size)
+    parts = make_parts(config, env, parallel.batch_constraint(mesh), input_fn, critic_extra)
+    bare_env = env.unwrapped if eval_env is None else eval_env
+    return train_fns(parts, bare_env, functools.partial(_epoch, parts))
+
+
+def make_parts(
+    config: TrainConfig,
+    env: Any,
+    constrain: Callable = lambda batch: batch,
+    input_fn: Callable | None = None,
+    critic_extra: CriticExtra | None = None,
+    host: bool = False,
+) -> _Parts:
+    """The networks, optimisers and encoding of `config` for envs like `env`.
+
+    Args:
+      config, input_fn, critic_extra: as `make_train_fns` takes them.
+      env: the training env (brax's `Env` API), or with `host` an object with
+        `observation_size` and `action_size` whose envs run outside JAX (`sac.host`).
+      constrain: the sharding constraint of a batch (`parallel.batch_constraint`).
+      host: the train state keeps the envs' observations, not their states.
+    """
     if input_fn is None and config.features != "raw":
         raise ValueError(f"features={config.features!r} needs the input_fn of its encoding")
     input_fn = input_fn or (lambda obs: obs)
     probe = jax.ShapeDtypeStruct((1, env.observation_size), jnp.float32)
     input_size = jax.eval_shape(input_fn, probe).shape[-1]
-    nets = make_networks(config, input_size, env.action_size)
-    parts = _Parts(
+    return _Parts(
         config=config,
-        nets=nets,
+        nets=make_networks(config, input_size, env.action_size),
         optimizers=make_optimizers(config),
         env=env,
-        constrain=parallel.batch_constraint(mesh),
+        constrain=constrain,
         input_fn=input_fn,
         input_size=input_size,
         critic_extra=critic_extra,
+        host=host,
     )
-    bare_env = env.unwrapped if eval_env is None else eval_env
 
+
+def train_fns(parts: _Parts, bare_env: Any, epoch: Callable) -> TrainFns:
+    """The `TrainFns` of `parts`: held-out episodes on `bare_env`, `epoch` as the epoch."""
     policy = functools.partial(_policy, parts)
     return TrainFns(
         init=functools.partial(_init, parts),
-        epoch=functools.partial(_epoch, parts),
+        epoch=epoch,
         evaluate=functools.partial(_evaluate, parts, policy, bare_env),
         policy=policy,
-        env=env,
+        env=parts.env,
     )
 
 
