@@ -466,13 +466,15 @@ def _finish(
         f"run saved in {run_dir}, policy in {policy_path}",
         flush=True,
     )
-    if eval_metrics.get("eval_success", 0.0) < 0.5:
-        # Engaging takes millions of env steps: a short CPU run shows the loop, not the skill.
-        print(
-            f"a policy trained on a GPU for this task ships with the package: python -m "
-            f"mjx_toolgym.evaluate --pretrained {config.tool}",
-            flush=True,
-        )
+    # Every run ends on the shipped policy, trained on a GPU for millions of env steps, and how
+    # to judge this one beside it with the paper's protocol in classic MuJoCo.
+    print(
+        f"evaluate this policy with the paper's protocol: python -m mjx_toolgym.evaluate "
+        f"--policy {policy_path}\n"
+        f"a policy trained on a GPU for this task ships with the package: python -m "
+        f"mjx_toolgym.evaluate --pretrained {config.tool}",
+        flush=True,
+    )
     return summary
 
 
