@@ -129,7 +129,9 @@ class TrainConfig:
         on a CPU; the fixed grasp without randomisation or feedback, one device, and the
         held-out episodes in MJX), or the MJX implementation (`env.MJX_IMPLS`): "jax", or "warp"
         (MuJoCo Warp's kernels; needs warp-lang, trains on one device, not under a `vmap`
-        over seeds). The networks and the replay are JAX either way.
+        over seeds). The networks and the replay are JAX either way. `make_train_config`
+        resolves "auto" (train/cpu.toml's) to "classic" where those envs simulate the run's
+        task on one device, else to "jax", so a config always names what it ran on.
     """
 
     tool: str = "normal_wrench"
@@ -209,7 +211,8 @@ def _check_choice(config: TrainConfig, field: str, choices: Sequence[str]) -> No
 
 
 TRAIN_IMPLS = (*_compat.MJX_IMPLS, "classic")
-"""Values of `TrainConfig.impl`: the MJX implementations, and "classic" (C MuJoCo's envs)."""
+"""Values of `TrainConfig.impl`: the MJX implementations, and "classic" (C MuJoCo's envs).
+`make_train_config` also takes "auto" and resolves it to one of them (`_auto_impl`)."""
 
 # Env steps are counted in an int32 scalar (`TrainState.env_steps`), on the device.
 MAX_TOTAL_STEPS = 2**31 - 1
@@ -269,8 +272,18 @@ def make_train_config(**overrides: Any) -> TrainConfig:
     _check_sizes(config)
     # The task's options are the task config's to check (tasks.make_task_config).
     make_task_config(**task_overrides(config))
+    if config.impl == "auto":
+        config = dataclasses.replace(config, impl=_auto_impl(config))
     _check_choices(config)
     return config
+
+
+def _auto_impl(config: TrainConfig) -> str:
+    """impl "auto": "classic" where the classic-MuJoCo envs simulate the run, else "jax"."""
+    from mjx_toolgym.classic_batch import unsupported_options
+
+    task = make_task_config(**task_overrides(config))
+    return "classic" if not unsupported_options(task) and config.devices <= 1 else "jax"
 
 
 def _check_counts(config: TrainConfig) -> None:

@@ -168,6 +168,9 @@ def parse_args(argv: Sequence[str]) -> tuple[TrainConfig, Path, bool, dict[str, 
         defaults = make_train_config(**file_values)
     except ValueError as err:
         raise UsageError(f"--config={config_name!r}: {err}") from err
+    if file_values.get("impl") == "auto":
+        # Resolved with the flags (a --moving-grasp run of the default file trains on MJX).
+        defaults = dataclasses.replace(defaults, impl="auto")
     config, args = _config_from_flags(defaults, argv)
     run_dir = Path(args.run_dir) if args.run_dir else runs.default_run_dir(config)
     saved = runs.saved_settings(run_dir) if args.resume else None

@@ -109,6 +109,12 @@ def test_config_refuses_classic_with(overrides, field, fix):
         make_train_config(impl="classic", **overrides)
 
 
+def test_auto_impl_is_classic_where_it_simulates_the_task():
+    assert make_train_config(impl="auto").impl == "classic"
+    assert make_train_config(impl="auto", prev_action=True).impl == "jax"
+    assert make_train_config(impl="auto", devices=2).impl == "jax"
+
+
 def test_config_names_every_impl():
     with pytest.raises(ValueError, match="impl='c': choose one of jax, warp, classic"):
         make_train_config(impl="c")

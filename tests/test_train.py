@@ -306,6 +306,9 @@ def test_a_new_run_without_config_trains_the_cpu_default_on_classic_envs(tmp_pat
     config, _, _, extra = parse_args(["--run-dir", str(tmp_path / "run")])
     assert config == run_config.make_train_config(**load_config_file(DEFAULT_CONFIG))
     assert (config.impl, extra["config_file"]) == ("classic", DEFAULT_CONFIG)
+    # Where the classic envs do not simulate the task, "auto" trains on MJX.
+    moving, *_ = parse_args(["--moving-grasp", "--run-dir", str(tmp_path / "moving")])
+    assert (moving.impl, moving.n_step, moving.hidden) == ("jax", 3, (64, 64))
     # Another file replaces it whole: what it leaves out is TrainConfig's default.
     gpu, *_ = parse_args(["--config", "gpu", "--run-dir", str(tmp_path / "gpu")])
     assert (gpu.impl, gpu.n_step) == ("jax", 1)
