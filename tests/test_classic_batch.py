@@ -2,15 +2,21 @@
 
 from __future__ import annotations
 
+import json
+
 import jax
 import numpy as np
 import pytest
+from train_runs import TINY as CLI_TINY
+from train_runs import run_cli
 
 from mjx_toolgym.classic import make_classic_env
 from mjx_toolgym.classic_batch import BatchedClassicEnv, unsupported_options
 from mjx_toolgym.config import make_train_config
 from mjx_toolgym.sac import host
 from mjx_toolgym.tasks import make_task_config
+
+TINY_STEPS = CLI_TINY["total_steps"]
 
 TINY = {
     "impl": "classic",
@@ -172,3 +178,23 @@ def test_host_env_must_have_the_configs_envs(host_fns):
         host.make_host_train_fns(
             config, BatchedClassicEnv(config.tool, make_task_config(), 3), eval_env=None
         )
+
+
+def test_the_cli_trains_on_classic_envs_and_its_policy_is_judged_in_classic_mujoco(tmp_path):
+    """The train command end to end on impl "classic": the run, its policy file and the
+    protocol's evaluation of it in C MuJoCo, and the closing pointers."""
+    from mjx_toolgym import evaluate
+    from mjx_toolgym.policy import load_policy
+
+    run_dir = tmp_path / "run"
+    done = run_cli(run_dir, "--impl", "classic")
+    final = json.loads((run_dir / "final_eval.json").read_text())
+    assert final["env_steps"] == TINY_STEPS and np.isfinite(final["eval_pos_error"])
+    assert json.loads((run_dir / "config.json").read_text())["config"]["impl"] == "classic"
+    assert f"--policy {run_dir / 'policy.npz'}" in done.stdout
+    assert "--pretrained normal_wrench" in done.stdout
+    assert load_policy(run_dir / "policy.npz") is not None
+    out = tmp_path / "eval"
+    args = ["--policy", str(run_dir / "policy.npz"), "--episodes", "2", "--out", str(out)]
+    assert evaluate.main(args) == 0
+    assert (out / "results.json").is_file()
