@@ -88,7 +88,7 @@ def build_parser(defaults: TrainConfig):
     parser = one_line_parser(
         hint=f"; see {prog} --help",
         prog=prog,
-        description="Train SAC on a ToolGym task in MJX.",
+        description="Train SAC on a ToolGym task: MJX envs, or C MuJoCo's on a CPU (--impl).",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     parser.add_argument(
