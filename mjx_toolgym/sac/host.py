@@ -4,7 +4,7 @@ Where the envs are JAX code, an epoch is one jitted `lax.scan` (`sac.trainer`). 
 step on the host (C MuJoCo, `mjx_toolgym.classic_batch`) cannot sit inside it, so
 `HostEpoch` runs the epoch's steps from Python: the host env steps on the actions, then one
 jitted call records the transitions, learns and picks the next actions
-(`trainer._record_and_learn` and `trainer._choose_action`, the code the jitted epoch runs).
+(`trainer.record_and_learn` and `trainer.choose_action`, the code the jitted epoch runs).
 A `HostEpoch` is called like a jitted epoch, `epoch(state) -> (state, metrics)`, so the host
 loop (`sac.loop.run_epochs`), the checkpoints and the held-out evaluation (on a JAX env)
 are the same.
@@ -34,7 +34,7 @@ if TYPE_CHECKING:
 def _first_action(parts: Any, state: trainer.TrainState, obs: jax.Array):
     """The state holding the envs' first observations, and the actions for them."""
     key, action_key, random_key = jax.random.split(state.key, 3)
-    action, _ = trainer._choose_action(parts, state, obs, action_key, random_key)
+    action, _ = trainer.choose_action(parts, state, obs, action_key, random_key)
     return state.replace(env_state=obs, key=key), action
 
 
@@ -43,10 +43,10 @@ def _step(parts: Any, state: trainer.TrainState, action: jax.Array, outcome, nex
     key, learn_key, action_key, random_key = jax.random.split(state.key, 4)
     obs = state.env_state
     step = (obs, parts.input_fn(obs), action, outcome, None)
-    state, metrics = trainer._record_and_learn(
+    state, metrics = trainer.record_and_learn(
         parts, state.replace(key=key), step, next_obs, learn_key
     )
-    next_action, _ = trainer._choose_action(parts, state, next_obs, action_key, random_key)
+    next_action, _ = trainer.choose_action(parts, state, next_obs, action_key, random_key)
     return state, next_action, metrics
 
 

@@ -320,7 +320,7 @@ class StepOutcome:
     nonfinite: jax.Array
 
 
-def _choose_action(
+def choose_action(
     parts: _Parts, state: TrainState, obs: jax.Array, action_key: jax.Array, random_key: jax.Array
 ):
     """The acting policy's actions for `obs` (uniform ones during the warm-up), and its inputs."""
@@ -334,7 +334,7 @@ def _choose_action(
     return action, inputs
 
 
-def _record_and_learn(
+def record_and_learn(
     parts: _Parts,
     state: TrainState,
     step: tuple[jax.Array, jax.Array, jax.Array, StepOutcome, Any],
@@ -401,7 +401,7 @@ def _env_step(parts: _Parts, state: TrainState, _):
     """One step of every env, its transitions into the buffer, then the learning."""
     key, action_key, random_key, learn_key = jax.random.split(state.key, 4)
     obs = state.env_state.obs
-    action, inputs = _choose_action(parts, state, obs, action_key, random_key)
+    action, inputs = choose_action(parts, state, obs, action_key, random_key)
     next_env_state = jax.vmap(parts.env.step)(state.env_state, action)
     info = next_env_state.info
     outcome = StepOutcome(
@@ -415,7 +415,7 @@ def _env_step(parts: _Parts, state: TrainState, _):
     )
     extra = None if parts.critic_extra is None else parts.critic_extra.fn(state.env_state)
     step = (obs, inputs, action, outcome, extra)
-    return _record_and_learn(parts, state.replace(key=key), step, next_env_state, learn_key)
+    return record_and_learn(parts, state.replace(key=key), step, next_env_state, learn_key)
 
 
 def epoch_metrics(state: TrainState, per_step: dict[str, jax.Array]) -> dict[str, jax.Array]:
