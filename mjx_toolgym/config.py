@@ -271,18 +271,19 @@ def make_train_config(**overrides: Any) -> TrainConfig:
     _check_lean_learner(config)
     _check_sizes(config)
     # The task's options are the task config's to check (tasks.make_task_config).
-    make_task_config(**task_overrides(config))
+    task = make_task_config(**task_overrides(config))
     if config.impl == "auto":
-        config = dataclasses.replace(config, impl=_auto_impl(config))
+        config = dataclasses.replace(config, impl=_auto_impl(config, task))
     _check_choices(config)
+    if config.impl == "classic":
+        _check_classic(config, task)
     return config
 
 
-def _auto_impl(config: TrainConfig) -> str:
+def _auto_impl(config: TrainConfig, task: Any) -> str:
     """impl "auto": "classic" where the classic-MuJoCo envs simulate the run, else "jax"."""
     from mjx_toolgym.classic_batch import unsupported_options
 
-    task = make_task_config(**task_overrides(config))
     return "classic" if not unsupported_options(task) and config.devices <= 1 else "jax"
 
 
@@ -430,15 +431,14 @@ def _check_choices(config: TrainConfig) -> None:
         problem = _compat.check_warp_importable()
         if problem:
             _fail("impl", config.impl, f"{problem}; or impl 'jax'")
-    if config.impl == "classic":
-        _check_classic(config)
 
 
-def _check_classic(config: TrainConfig) -> None:
-    """What the classic-MuJoCo training envs (`classic_batch`) do not simulate or run on."""
+def _check_classic(config: TrainConfig, task: Any) -> None:
+    """What the classic-MuJoCo training envs (`classic_batch`) do not simulate (in `task`, the
+    run's `TaskConfig`) or run on."""
     from mjx_toolgym.classic_batch import unsupported_options
 
-    problems = unsupported_options(make_task_config(**task_overrides(config)))
+    problems = unsupported_options(task)
     if problems:
         _fail(
             "impl",
