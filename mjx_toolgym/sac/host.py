@@ -4,7 +4,7 @@ Where the envs are JAX code, an epoch is one jitted `lax.scan` (`sac.trainer`). 
 step on the host (C MuJoCo, `mjx_toolgym.classic_batch`) cannot sit inside it, so
 `HostEpoch` runs the epoch's steps from Python: the host env steps on the actions, then one
 jitted call records the transitions, learns and picks the next actions
-(`trainer.record_and_learn` and `trainer.choose_action`, the code the jitted epoch runs).
+(`env_step.record_and_learn` and `env_step.choose_action`, the code the jitted epoch runs).
 A `HostEpoch` is called like a jitted epoch, `epoch(state) -> (state, metrics)`, so the host
 loop (`sac.loop.run_epochs`), the checkpoints and the held-out evaluation (on a JAX env)
 are the same.
@@ -12,7 +12,7 @@ are the same.
 A host env has `num_envs`, `observation_size`, `action_size`, `reset() -> obs` and
 `step(actions) -> outcome`, the outcome holding numpy arrays `obs` (after the resets of the
 envs whose episode ended), `final_obs`, `reward`, `terminated`, `truncated`, `done`,
-`success` and `nonfinite` (as `trainer.StepOutcome` names them).
+`success` and `nonfinite` (as `env_step.StepOutcome` names them).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_toolgym.sac import trainer
+from mjx_toolgym.sac import env_step, trainer
 
 if TYPE_CHECKING:
     from mjx_toolgym.config import TrainConfig
@@ -34,7 +34,7 @@ if TYPE_CHECKING:
 def _first_action(parts: Any, state: trainer.TrainState, obs: jax.Array):
     """The state holding the envs' first observations, and the actions for them."""
     key, action_key, random_key = jax.random.split(state.key, 3)
-    action, _ = trainer.choose_action(parts, state, obs, action_key, random_key)
+    action, _ = env_step.choose_action(parts, state, obs, action_key, random_key)
     return state.replace(env_state=obs, key=key), action
 
 
@@ -43,10 +43,10 @@ def _step(parts: Any, state: trainer.TrainState, action: jax.Array, outcome, nex
     key, learn_key, action_key, random_key = jax.random.split(state.key, 4)
     obs = state.env_state
     step = (obs, parts.input_fn(obs), action, outcome, None)
-    state, metrics = trainer.record_and_learn(
+    state, metrics = env_step.record_and_learn(
         parts, state.replace(key=key), step, next_obs, learn_key
     )
-    next_action, _ = trainer.choose_action(parts, state, next_obs, action_key, random_key)
+    next_action, _ = env_step.choose_action(parts, state, next_obs, action_key, random_key)
     return state, next_action, metrics
 
 
@@ -74,7 +74,7 @@ class HostEpoch:
         per_step = []
         for _ in range(self._steps):
             result = self._env.step(np.asarray(self._action))
-            outcome = trainer.StepOutcome(
+            outcome = env_step.StepOutcome(
                 reward=result.reward,
                 final_obs=result.final_obs,
                 terminated=result.terminated,
@@ -86,7 +86,7 @@ class HostEpoch:
             state, self._action, metrics = self._step(state, self._action, outcome, result.obs)
             per_step.append(metrics)
         stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *per_step)
-        return state, trainer.epoch_metrics(state, stacked)
+        return state, env_step.epoch_metrics(state, stacked)
 
 
 def make_host_train_fns(
