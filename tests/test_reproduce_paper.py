@@ -165,3 +165,23 @@ def test_trains_seeds_together_skips_finished_units_and_evaluates(reproduce, tmp
     rows = (anchor / "seed0" / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(r)["env_steps"] for r in rows] == [800, 1600, 2400, 3200]
     assert not np.array_equal(np.load(anchor / "seed0" / "policy.npz")[weights], first[0][weights])
+
+
+def test_a_presets_unit_settings_apply_to_their_units_under_the_command_line(reproduce):
+    """train/grids/paper.toml: the averaged actor for the anchor arm, not for the other one."""
+    preset = reproduce.load_preset("paper")
+
+    def unit_config(argv, tool, anchor):
+        args = reproduce.build_parser().parse_args(["--preset", "paper", *argv])
+        base = reproduce._base_settings(args, preset)
+        return reproduce._unit_config(base, preset, args, tool, anchor, False)
+
+    anchor = unit_config([], "screwdriver", True)
+    noanchor = unit_config([], "screwdriver", False)
+    assert (anchor.eval_actor_tau, anchor.total_steps) == (1e-4, 20_480_000)
+    assert (noanchor.eval_actor_tau, noanchor.total_steps) == (0.0, 4_096_000)
+    assert unit_config([], "pipe_wrench", True).total_steps == 7_168_000
+    # The command line's settings win over the unit's.
+    forced = unit_config(["--set", "eval_actor_tau=1e-3", "--tag", "t"], "screwdriver", False)
+    assert forced.eval_actor_tau == 1e-3
+    assert unit_config(["--total-steps", "8192"], "screwdriver", True).total_steps == 8192

@@ -90,6 +90,9 @@ GRIDS_DIR = Path(__file__).resolve().parent / "grids"
 def load_preset(name: str) -> dict[str, Any]:
     """The preset `name`: its `config`, `moving_grasp`, `seeds`, `settings` and `total_steps`.
 
+    An optional `unit_settings` table holds settings of some units only, keyed like
+    `total_steps` (`preset_unit_settings`).
+
     Raises:
       UsageError: no such preset (the message lists them), or a file without those keys.
     """
@@ -109,6 +112,13 @@ def preset_total_steps(preset: dict[str, Any], tool: str, anchor: bool) -> int:
     method = "anchor" if anchor else "noanchor"
     lengths = preset["total_steps"]
     return int(lengths.get(f"{tool}_{method}", lengths[method]))
+
+
+def preset_unit_settings(preset: dict[str, Any], tool: str, anchor: bool) -> dict[str, Any]:
+    """A preset's settings of one unit: its method's table, then its tool and method's."""
+    method = "anchor" if anchor else "noanchor"
+    tables = preset.get("unit_settings", {})
+    return {**tables.get(method, {}), **tables.get(f"{tool}_{method}", {})}
 
 
 def unit_name(tool: str, anchor: bool, moving_grasp: bool, tag: str = "") -> str:
@@ -655,6 +665,12 @@ def _base_settings(args: argparse.Namespace, preset: dict[str, Any] | None) -> d
     base = dict(QUICK) if args.quick else load_config_file(args.config)
     if preset is not None:
         base.update(preset.get("settings", {}))
+    base.update(_explicit_settings(args))
+    return base
+
+
+def _explicit_settings(args: argparse.Namespace) -> dict[str, Any]:
+    """The settings the command line names: its flags, then every --set."""
     flags = {
         "total_steps": args.total_steps,
         "eval_every": args.eval_every,
@@ -662,16 +678,21 @@ def _base_settings(args: argparse.Namespace, preset: dict[str, Any] | None) -> d
         "checkpoint_buffer": True if args.checkpoint_buffer else None,
         "contact": args.contact,
     }
-    base.update({k: v for k, v in flags.items() if v is not None})
-    base.update(parse_settings(args.set))
-    return base
+    return {**{k: v for k, v in flags.items() if v is not None}, **parse_settings(args.set)}
 
 
 def _unit_config(base: dict[str, Any], preset, args, tool: str, anchor: bool, moving: bool):
-    """The validated config of one unit (the preset's length unless --total-steps is given)."""
-    overrides = {**base, "tool": tool, "anchor": anchor, "moving_grasp": moving}
-    if preset is not None and args.total_steps is None:
-        overrides["total_steps"] = preset_total_steps(preset, tool, anchor)
+    """The validated config of one unit (the preset's length unless --total-steps is given).
+
+    A preset's settings for the unit override the shared ones; the command line's override both.
+    """
+    overrides = dict(base)
+    if preset is not None:
+        if args.total_steps is None:
+            overrides["total_steps"] = preset_total_steps(preset, tool, anchor)
+        overrides.update(preset_unit_settings(preset, tool, anchor))
+        overrides.update(_explicit_settings(args))
+    overrides.update(tool=tool, anchor=anchor, moving_grasp=moving)
     try:
         config = run_config.make_train_config(**overrides)
     except ValueError as err:
