@@ -231,11 +231,17 @@ def time_to_success(out: Path, folder: Path, title: str) -> None:
 def main() -> None:
     throughput(IMG / "throughput.png")
     time_to_success(IMG / "time_to_success.png", TIME_TO_THRESHOLD, "one H100, 2026-12-21")
-    fig5("pipe_wrench", IMG / "fig5_pipe_wrench.png", GRID, "one H100, 2026-12-14, soft contact")
+    fig5(
+        "pipe_wrench",
+        IMG / "fig5_pipe_wrench.png",
+        GRID,
+        "soft contact; H100 2026-12-22 (with), H200 2026-12-21 (w/o)",
+    )
     grid_success(
         IMG / "grid_success_curves.png",
         GRID,
-        title="soft contact, 3 seeds per arm, 2048 envs each, one H100, 2026-12-14",
+        title="soft contact, 3 seeds per arm, 2048 envs each; with anchor (averaged actor): "
+        "wrenches one H100, screwdriver one H200, 2026-12-22; w/o anchor: one H200, 2026-12-21",
     )
     grid_success(
         IMG / "grid_moving_grasp_curves_soft.png",
