@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from mjx_toolgym.config import TrainConfig, make_train_config
-from mjx_toolgym.train import _field_docs, build_parser
+from mjx_toolgym.train_args import _field_docs, build_parser
 
 
 def test_the_late_learning_options_default_to_off():

@@ -22,6 +22,7 @@ import mjx_toolgym
 from mjx_toolgym import evaluate, randomize, runs
 from mjx_toolgym import obs as obs_lib
 from mjx_toolgym import train as train_cli
+from mjx_toolgym.config import make_train_config
 from mjx_toolgym.evaluation.protocol import eval_episodes
 from mjx_toolgym.expert import expert_policy
 from mjx_toolgym.play import cli as play_cli
@@ -228,7 +229,7 @@ def test_off_by_default_and_none_changes_nothing():
     classic.reset(seed=0)
     assert set(classic.episode) == set(episode) and classic._randomizer is None
     # A default run records no randomisation in its task, so its policy's task is unchanged.
-    assert "randomize" not in task_overrides(train_cli.make_train_config())
+    assert "randomize" not in task_overrides(make_train_config())
 
 
 @pytest.mark.parametrize(
