@@ -3,7 +3,7 @@
 With no arguments it trains the normal wrench on the CPU (`train/cpu.toml`: envs in C
 MuJoCo, minutes), prints progress, and ends with the held-out success rate and where the
 run was saved. Settings come from `TrainConfig`'s defaults, then a TOML file (`--config
-gpu`, a path or a packaged name; `DEFAULT_CONFIG` when none is given), then flags.
+gpu`, a path or a packaged name; `train_args.DEFAULT_CONFIG` when none is given), then flags.
 Bad input gets one line on stderr naming the setting, the value and the fix, and exit code 2;
 nothing already saved is touched. `--precompile` builds and compiles a run's programs into
 JAX's persistent compilation cache and exits, so that the run itself starts training at once.
@@ -26,15 +26,7 @@ from mjx_toolgym._cli import (
 )
 from mjx_toolgym.config import TrainConfig
 from mjx_toolgym.policy import export_policy
-from mjx_toolgym.train_args import (  # noqa: F401 (the CLI's settings API, re-exported)
-    CLI_ONLY,
-    DEFAULT_CONFIG,
-    PROG,
-    build_parser,
-    configs_dir,
-    load_config_file,
-    parse_args,
-)
+from mjx_toolgym.train_args import PROG, parse_args
 from mjx_toolgym.train_progress import Progress, compile_note, format_duration, stop_record
 
 

@@ -309,7 +309,7 @@ def test_wheel_installs_and_runs_outside_the_repo(tmp_path):
     )
     script = (
         "import pathlib, jax, mjx_toolgym\n"
-        "from mjx_toolgym.train import configs_dir\n"
+        "from mjx_toolgym.train_args import configs_dir\n"
         "here = pathlib.Path(mjx_toolgym.__file__).resolve()\n"
         f"assert str(here).startswith({str(venv.resolve())!r}), here\n"
         "assert (configs_dir() / 'gpu.toml').is_file()\n"

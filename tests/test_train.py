@@ -263,7 +263,7 @@ def test_a_whole_number_in_a_config_file_keeps_its_flag_a_float(tmp_path):
 
 
 def test_packaged_configs_load():
-    from mjx_toolgym.train import load_config_file
+    from mjx_toolgym.train_args import load_config_file
 
     for name in ("paper", "gpu"):
         run_config.make_train_config(**load_config_file(name))
@@ -282,7 +282,7 @@ def test_a_run_stopped_before_its_first_checkpoint_is_named_with_the_fix(tmp_pat
 
 
 def test_resume_takes_the_saved_settings_and_flags_over_them(tmp_path):
-    from mjx_toolgym.train import DEFAULT_CONFIG, load_config_file, parse_args
+    from mjx_toolgym.train_args import DEFAULT_CONFIG, load_config_file, parse_args
 
     run = tmp_path / "run"
     run.mkdir()
@@ -301,7 +301,7 @@ def test_resume_takes_the_saved_settings_and_flags_over_them(tmp_path):
 
 
 def test_a_new_run_without_config_trains_the_cpu_default_on_classic_envs(tmp_path):
-    from mjx_toolgym.train import DEFAULT_CONFIG, load_config_file, parse_args
+    from mjx_toolgym.train_args import DEFAULT_CONFIG, load_config_file, parse_args
 
     config, _, _, extra = parse_args(["--run-dir", str(tmp_path / "run")])
     assert config == run_config.make_train_config(**load_config_file(DEFAULT_CONFIG))

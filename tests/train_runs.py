@@ -52,12 +52,12 @@ def _flags(settings: dict) -> list[str]:
 def _library_defaults_of_cli_config() -> dict:
     """`TrainConfig`'s own defaults of the settings the CLI's default config sets and TINY not.
 
-    A CLI run without `--config` starts from `train.DEFAULT_CONFIG`; with these flags too it
+    A CLI run without `--config` starts from `train_args.DEFAULT_CONFIG`; with these flags too it
     trains what `make_train_config(**TINY)` builds, so its programs are `tiny_train`'s.
     """
     import tomllib
 
-    from mjx_toolgym.train import DEFAULT_CONFIG, configs_dir
+    from mjx_toolgym.train_args import DEFAULT_CONFIG, configs_dir
 
     keys = tomllib.loads((configs_dir() / f"{DEFAULT_CONFIG}.toml").read_text())
     defaults = run_config.TrainConfig()

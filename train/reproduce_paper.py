@@ -60,7 +60,7 @@ from mjx_toolgym.sac import checkpoint, loop, trainer
 from mjx_toolgym.sac.logger import MetricsLogger
 from mjx_toolgym.sac.update import eval_actor
 from mjx_toolgym.tasks import CONTACT_BEFORE_OPTION, TOOLS
-from mjx_toolgym.train import load_config_file
+from mjx_toolgym.train_args import load_config_file
 
 PROG = "python train/reproduce_paper.py"
 QUICK_DIR = "runs/paper_quick"
@@ -661,11 +661,11 @@ def _check_args(args: argparse.Namespace) -> dict[str, Any] | None:
 
 
 def _base_settings(args: argparse.Namespace, preset: dict[str, Any] | None) -> dict[str, Any]:
-    """The `TrainConfig` overrides every unit shares: config file, preset, then flags."""
+    """The `TrainConfig` overrides every unit shares: config file, then preset (the command
+    line's go over them per unit, `_unit_config`)."""
     base = dict(QUICK) if args.quick else load_config_file(args.config)
     if preset is not None:
         base.update(preset.get("settings", {}))
-    base.update(_explicit_settings(args))
     return base
 
 
@@ -688,10 +688,9 @@ def _unit_config(base: dict[str, Any], preset, args, tool: str, anchor: bool, mo
     """
     overrides = dict(base)
     if preset is not None:
-        if args.total_steps is None:
-            overrides["total_steps"] = preset_total_steps(preset, tool, anchor)
+        overrides["total_steps"] = preset_total_steps(preset, tool, anchor)
         overrides.update(preset_unit_settings(preset, tool, anchor))
-        overrides.update(_explicit_settings(args))
+    overrides.update(_explicit_settings(args))
     overrides.update(tool=tool, anchor=anchor, moving_grasp=moving)
     try:
         config = run_config.make_train_config(**overrides)
