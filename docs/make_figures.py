@@ -137,6 +137,43 @@ def grid_success(out: Path, grid: Path = GRID, title: str = "") -> None:
     plt.close(fig)
 
 
+SCREWDRIVER_ENCODINGS = (
+    (GRID, "screwdriver_anchor", "relative (the table), H100", "C0"),
+    (
+        RESULTS / "paper" / "screwdriver" / "raw_encoding" / "curves",
+        "screwdriver_anchor_raw",
+        "raw, H200",
+        "C1",
+    ),
+    (
+        RESULTS / "paper" / "screwdriver" / "raw_encoding" / "curves",
+        "screwdriver_anchor_raw_long",
+        "raw, H100",
+        "C7",
+    ),
+)
+"""The screwdriver's anchor units by input encoding: (folder, file stem, label, colour)."""
+
+
+def screwdriver_encodings(out: Path) -> None:
+    """Held-out success of the screwdriver's anchor unit with either input encoding."""
+    fig, ax = plt.subplots(figsize=(6, 3))
+    for folder, stem, label, color in SCREWDRIVER_ENCODINGS:
+        for i, path in enumerate(sorted(folder.glob(f"{stem}_seed*.jsonl"))):
+            _held_out(ax, _rows(path), color, label if i == 0 else None, marker_size=2)
+    ax.set_xlabel("env steps per seed (M)")
+    ax.set_ylabel("held-out success % (MJX)")
+    ax.set_ylim(60, 101)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    fig.suptitle(
+        "screwdriver with anchor, averaged actor, 3 seeds per unit, 2026-12-22", fontsize=9
+    )
+    fig.tight_layout()
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+
+
 def _bench_rows(files: Iterable[Path]) -> list[dict]:
     """The MJX rows of several bench JSON files, one list ordered by num_envs."""
     rows = (row for f in files for row in json.loads(f.read_text())["mjx"])
@@ -240,9 +277,11 @@ def main() -> None:
     grid_success(
         IMG / "grid_success_curves.png",
         GRID,
-        title="soft contact, 3 seeds per arm, 2048 envs each; with anchor (averaged actor): "
-        "wrenches one H100, screwdriver one H200, 2026-12-22; w/o anchor: one H200, 2026-12-21",
+        title="soft contact, 3 seeds per arm, 2048 envs each; with anchor (averaged actor; "
+        "the screwdriver's relative encoding): one H100, 2026-12-22; w/o anchor: one H200, "
+        "2026-12-21",
     )
+    screwdriver_encodings(IMG / "screwdriver_encoding_curves.png")
     grid_success(
         IMG / "grid_moving_grasp_curves_soft.png",
         GRID_MOVING_GRASP,

@@ -11,6 +11,7 @@ import pytest
 
 import mjx_toolgym
 from mjx_toolgym import policy as policy_lib
+from mjx_toolgym.runs import RESUMABLE_SETTINGS
 from mjx_toolgym.tasks import TOOLS
 
 REPO = Path(__file__).resolve().parents[1]
@@ -37,6 +38,30 @@ def test_the_shipped_policies_are_the_grids_final_actors():
         assert trained["total_steps"] == budgets[unit], (unit, seed)
         assert (trained["tool"], trained["seed"], trained["contact"]) == (tool, seed, "soft")
         assert not policy.metadata.get("selection")  # the final actor, not a best one
+
+
+def test_the_shipped_policies_were_trained_with_the_presets_settings(reproduce):
+    """Each shipped file's run had the settings `--preset paper` gives its unit (shared ones,
+    then the unit's own: the screwdriver's relative encoding, the no-anchor arm's actor)."""
+    preset = reproduce.load_preset("paper")
+    for tool, anchor, seed in itertools.product(TOOLS, (True, False), policy_lib.PRETRAINED_SEEDS):
+        policy = mjx_toolgym.load_pretrained(tool, anchor=anchor, seed=seed)
+        settings = {
+            **preset["settings"],
+            **reproduce.preset_unit_settings(preset, tool, anchor),
+            "total_steps": reproduce.preset_total_steps(preset, tool, anchor),
+        }
+        settings.setdefault("features", "raw")
+        for key, value in settings.items():
+            if key in RESUMABLE_SETTINGS - {"total_steps"}:
+                continue  # how a run is checkpointed and evaluated, not what it trains
+            # The file's own record of the options it carries (older files predate some).
+            recorded = (
+                getattr(policy, key)
+                if key in (*policy_lib.OPTIONS_BEFORE_RECORD, "features")
+                else policy.metadata["train_config"][key]
+            )
+            assert recorded == value, (tool, anchor, seed, key)
 
 
 def test_a_policy_that_is_not_shipped_is_named_with_the_command_that_trains_it(
