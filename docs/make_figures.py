@@ -137,20 +137,11 @@ def grid_success(out: Path, grid: Path = GRID, title: str = "") -> None:
     plt.close(fig)
 
 
+RAW_ENCODING = RESULTS / "paper" / "screwdriver" / "raw_encoding" / "curves"
 SCREWDRIVER_ENCODINGS = (
     (GRID, "screwdriver_anchor", "relative (the table), H100", "C0"),
-    (
-        RESULTS / "paper" / "screwdriver" / "raw_encoding" / "curves",
-        "screwdriver_anchor_raw",
-        "raw, H200",
-        "C1",
-    ),
-    (
-        RESULTS / "paper" / "screwdriver" / "raw_encoding" / "curves",
-        "screwdriver_anchor_raw_long",
-        "raw, H100",
-        "C7",
-    ),
+    (RAW_ENCODING, "screwdriver_anchor_raw", "raw, H200", "C1"),
+    (RAW_ENCODING, "screwdriver_anchor_raw_long", "raw, H100", "C7"),
 )
 """The screwdriver's anchor units by input encoding: (folder, file stem, label, colour)."""
 

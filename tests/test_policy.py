@@ -41,27 +41,25 @@ def test_the_shipped_policies_are_the_grids_final_actors():
 
 
 def test_the_shipped_policies_were_trained_with_the_presets_settings(reproduce):
-    """Each shipped file's run had the settings `--preset paper` gives its unit (shared ones,
-    then the unit's own: the screwdriver's relative encoding, the no-anchor arm's actor)."""
-    preset = reproduce.load_preset("paper")
+    """Each shipped file's run had the config `--preset paper` builds for its unit (the
+    preset's config file, its shared settings, then the unit's own: the screwdriver's
+    relative encoding, the no-anchor arm's actor)."""
+    args = reproduce.build_parser().parse_args(["--preset", "paper"])
+    preset = reproduce._check_args(args)
+    base = reproduce._base_settings(args, preset)
     for tool, anchor, seed in itertools.product(TOOLS, (True, False), policy_lib.PRETRAINED_SEEDS):
         policy = mjx_toolgym.load_pretrained(tool, anchor=anchor, seed=seed)
-        settings = {
-            **preset["settings"],
-            **reproduce.preset_unit_settings(preset, tool, anchor),
-            "total_steps": reproduce.preset_total_steps(preset, tool, anchor),
-        }
-        settings.setdefault("features", "raw")
-        for key, value in settings.items():
-            if key in RESUMABLE_SETTINGS - {"total_steps"}:
-                continue  # how a run is checkpointed and evaluated, not what it trains
-            # The file's own record of the options it carries (older files predate some).
-            recorded = (
-                getattr(policy, key)
-                if key in (*policy_lib.OPTIONS_BEFORE_RECORD, "features")
-                else policy.metadata["train_config"][key]
-            )
-            assert recorded == value, (tool, anchor, seed, key)
+        config = reproduce._unit_config(base, preset, args, tool, anchor, False)
+        recorded = policy.metadata["train_config"]
+        # The options a file records beside its train config (older files predate some).
+        for key in (*policy_lib.OPTIONS_BEFORE_RECORD, "features"):
+            assert getattr(policy, key) == getattr(config, key), (tool, anchor, seed, key)
+        for key, value in recorded.items():
+            if key in RESUMABLE_SETTINGS - {"total_steps"} or key == "seed":
+                continue  # how a run is checkpointed and evaluated, and which seed it is
+            expected = getattr(config, key)
+            expected = list(expected) if isinstance(expected, tuple) else expected
+            assert value == expected, (tool, anchor, seed, key)
 
 
 def test_a_policy_that_is_not_shipped_is_named_with_the_command_that_trains_it(
